@@ -1,0 +1,278 @@
+"""AmpAttention: differential-amplifier-inspired multi-head attention (RVAF paper §III-C).
+
+Each of the H heads ("differential pairs") computes two softmax maps of half-head width e over
+one shared value of width 2e, A2 and A1, and outputs A_diff = A2 − λ·A1; the common mode
+A_cm = (A1 + A2)/2 feeds only the CMRR loss (see ``cmrr.py``). Each head's output is normalised
+by an RMSNorm over its 2e channels, scaled by (1 − λ_init), and the heads are concatenated and
+projected back to the model width.
+
+Parameters and their layout follow the Differential Transformer's reference implementation
+(microsoft/unilm, ``Diff-Transformer/multihead_diffattn.py``): bias-free ``q_proj``, ``k_proj``,
+``v_proj``, ``out_proj``; ``lambda_q1``, ``lambda_k1``, ``lambda_q2``, ``lambda_k2`` of width e;
+``subln`` (RMSNorm, eps 1e-5). q and k are viewed as (b, n, 2H, e) and v as (b, n, H, 2e), so
+maps 2h and 2h+1 form pair h. Weights trained with that code load with ``load_state_dict``.
+Deviations from it: no rotary embedding and no causal mask by default (RVAF attends over image
+patches and text with learned position embeddings); ``is_causal=True`` restores the mask.
+
+The paper's text splits Q into two halves [Q1; Q2] (eq. 3); the reference interleaves the two
+maps of each pair instead. The two are the same model up to a permutation of W^Q and W^K rows;
+we keep the reference's layout so that its checkpoints load.
+
+Axes: b batch, n queries, m keys, d model width, h pairs, g maps (2h), e half-head width.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import nn
+
+from ampattention.attend import (
+    SdpaStrategy,
+    differential_maps_reference,
+    differential_maps_sdpa,
+    standard_attention_reference,
+    standard_attention_sdpa,
+)
+from ampattention.cmrr import CmrrRecorder, cmrr_hinge
+from ampattention.lambda_schedule import differential_lambda, lambda_init_for_depth
+from ampattention.masks import combine_masks, query_validity
+
+Variant = Literal["amp", "amp_no_cmrr", "standard"]
+Implementation = Literal["sdpa", "reference"]
+VARIANTS: tuple[str, ...] = ("amp", "amp_no_cmrr", "standard")
+
+
+class AmpAttention(CmrrRecorder, nn.Module):
+    """Batch-first AmpAttention layer.
+
+    Args:
+        dim: model width d (input and output).
+        heads: number of differential pairs H, half the heads of the standard attention this
+            layer replaces, so that the half-head width e = d / (2H) equals that attention's head
+            width. With ``variant="standard"`` the layer is plain attention with 2H heads of
+            width e.
+        depth: 0-based index of the layer in its model, sets λ_init = 0.8 − 0.6·exp(−0.3·depth).
+        variant: ``"amp"`` (differential attention, records the CMRR term), ``"amp_no_cmrr"``
+            (differential only) or ``"standard"`` (multi-head attention of the same width and
+            head width): the paper's Table II rows 1–3.
+        dropout: dropout probability on the attention maps, in training mode.
+        bias: whether the four projections have a bias (the reference has none).
+        kdim, vdim: width of the context that keys and values are computed from (default d).
+        lambda_init: override of the depth schedule.
+        implementation: ``"sdpa"`` (fused fast path) or ``"reference"`` (explicit softmax).
+        sdpa_strategy: how the fused path feeds the kernel; see ``attend.py``.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        heads: int,
+        *,
+        depth: int = 0,
+        variant: Variant = "amp",
+        dropout: float = 0.0,
+        bias: bool = False,
+        kdim: int | None = None,
+        vdim: int | None = None,
+        lambda_init: float | None = None,
+        implementation: Implementation = "sdpa",
+        sdpa_strategy: SdpaStrategy = "pad_qk",
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        if heads < 1 or dim < 1 or dim % (2 * heads) != 0:
+            raise ValueError(
+                f"dim must be a positive multiple of 2·heads (two maps per differential pair); "
+                f"got dim={dim}, heads={heads}"
+            )
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+        if implementation not in ("sdpa", "reference"):
+            raise ValueError(
+                f"implementation must be 'sdpa' or 'reference', got {implementation!r}"
+            )
+        if sdpa_strategy not in ("pad_qk", "full_value"):
+            raise ValueError(
+                f"sdpa_strategy must be 'pad_qk' or 'full_value', got {sdpa_strategy!r}"
+            )
+        factory = {"device": device, "dtype": dtype}
+        self.dim = dim
+        self.heads = heads
+        self.head_dim = dim // heads // 2  # e: half-head width
+        self.depth = depth
+        self.variant: Variant = variant
+        self.dropout = dropout
+        self.implementation: Implementation = implementation
+        self.sdpa_strategy: SdpaStrategy = sdpa_strategy
+        self.lambda_init = lambda_init_for_depth(depth) if lambda_init is None else lambda_init
+
+        self.q_proj = nn.Linear(dim, dim, bias=bias, **factory)
+        self.k_proj = nn.Linear(kdim or dim, dim, bias=bias, **factory)
+        self.v_proj = nn.Linear(vdim or dim, dim, bias=bias, **factory)
+        self.out_proj = nn.Linear(dim, dim, bias=bias, **factory)
+        if variant != "standard":
+            e = self.head_dim
+            self.lambda_q1 = nn.Parameter(torch.empty(e, **factory))
+            self.lambda_k1 = nn.Parameter(torch.empty(e, **factory))
+            self.lambda_q2 = nn.Parameter(torch.empty(e, **factory))
+            self.lambda_k2 = nn.Parameter(torch.empty(e, **factory))
+            self.subln = nn.RMSNorm(2 * e, eps=1e-5, elementwise_affine=True, **factory)
+            self.reset_lambda()
+
+    def reset_lambda(self) -> None:
+        """Draw the λ vectors from N(0, 0.1), as the reference does."""
+        for name in ("lambda_q1", "lambda_k1", "lambda_q2", "lambda_k2"):
+            nn.init.normal_(getattr(self, name), mean=0.0, std=0.1)
+
+    @property
+    def maps(self) -> int:
+        """Number of softmax maps per forward: 2H for every variant."""
+        return 2 * self.heads
+
+    def current_lambda(self) -> torch.Tensor:
+        """λ of this layer as a 0-dim tensor of float32 at least.(differential variants only)."""
+        if self.variant == "standard":
+            raise AttributeError("variant='standard' has no λ")
+        return differential_lambda(
+            self.lambda_q1, self.lambda_k1, self.lambda_q2, self.lambda_k2, self.lambda_init
+        )
+
+    def extra_repr(self) -> str:
+        return (
+            f"dim={self.dim}, heads={self.heads}, head_dim={self.head_dim}, "
+            f"variant={self.variant!r}, depth={self.depth}, lambda_init={self.lambda_init:.4f}, "
+            f"implementation={self.implementation!r}"
+        )
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        context: torch.Tensor | None = None,
+        key_padding_mask: torch.Tensor | None = None,
+        attn_mask: torch.Tensor | None = None,
+        *,
+        is_causal: bool = False,
+    ) -> torch.Tensor:
+        """Attend from ``x`` (b, n, d) to ``context`` (b, m, kdim), or to ``x`` itself.
+
+        Masks follow ``torch.nn.MultiheadAttention`` (see ``masks.py``): boolean True marks
+        what may not be attended to; float masks are added to the scores. Returns (b, n, d).
+        """
+        source = x if context is None else context
+        output, _ = self.attend(
+            x,
+            source,
+            source,
+            key_padding_mask=key_padding_mask,
+            attn_mask=attn_mask,
+            is_causal=is_causal,
+            need_weights=False,
+            self_attention=context is None,
+        )
+        return output
+
+    def attend(
+        self,
+        query: torch.Tensor,
+        key: torch.Tensor,
+        value: torch.Tensor,
+        *,
+        key_padding_mask: torch.Tensor | None = None,
+        attn_mask: torch.Tensor | None = None,
+        is_causal: bool = False,
+        need_weights: bool = False,
+        self_attention: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """General form with separate key and value inputs, batch first.
+
+        Returns the output (b, n, d) and, when ``need_weights``, the attention maps: the
+        differential maps P(2h) − λ·P(2h+1) (b, H, n, m), or for ``variant="standard"`` the
+        softmax maps (b, 2H, n, m). Weights come from the reference path, which materialises
+        them.
+        """
+        if query.dim() != 3 or key.dim() != 3 or value.dim() != 3:
+            raise ValueError(
+                "query, key and value must be batch-first (b, n, d) tensors, got shapes "
+                f"{tuple(query.shape)}, {tuple(key.shape)}, {tuple(value.shape)}"
+            )
+        b, n, _ = query.shape
+        m = key.shape[1]
+        g, e = self.maps, self.head_dim
+        only_causal = is_causal and key_padding_mask is None and attn_mask is None
+        mask = combine_masks(
+            batch=b,
+            maps=g,
+            queries=n,
+            keys=m,
+            dtype=query.dtype if not torch.is_autocast_enabled() else self._compute_dtype(query),
+            device=query.device,
+            key_padding_mask=key_padding_mask,
+            attn_mask=attn_mask,
+            is_causal=is_causal and not only_causal,
+        )
+        dropout_p = self.dropout if self.training else 0.0
+        use_reference = self.implementation == "reference" or need_weights
+
+        q = self.q_proj(query).view(b, n, g, e).transpose(1, 2)  # (b, g, n, e)
+        k = self.k_proj(key).view(b, m, g, e).transpose(1, 2)  # (b, g, m, e)
+
+        if self.variant == "standard":
+            v = self.v_proj(value).view(b, m, g, e).transpose(1, 2)  # (b, g, m, e)
+            weights = None
+            if use_reference:
+                heads_out, weights = standard_attention_reference(
+                    q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
+                )
+            else:
+                heads_out = standard_attention_sdpa(
+                    q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
+                )
+            merged = heads_out.transpose(1, 2).reshape(b, n, self.dim)  # (b, n, d)
+            self.last_cmrr = None
+            return self.out_proj(merged), weights
+
+        v = self.v_proj(value).view(b, m, self.heads, 2 * e).transpose(1, 2)  # (b, h, m, 2e)
+        probs = None
+        if use_reference:
+            maps_out, probs = differential_maps_reference(
+                q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
+            )
+        else:
+            maps_out = differential_maps_sdpa(
+                q,
+                k,
+                v,
+                mask=mask,
+                is_causal=only_causal,
+                dropout_p=dropout_p,
+                strategy=self.sdpa_strategy,
+            )
+        lam = self.current_lambda().to(maps_out.dtype)
+        a2, a1 = maps_out[:, :, 0], maps_out[:, :, 1]  # (b, h, n, 2e) each
+        differential = a2 - lam * a1  # (b, h, n, 2e)
+
+        if self.variant == "amp" and torch.is_grad_enabled():
+            common_mode = 0.5 * (a1 + a2)
+            self.last_cmrr = cmrr_hinge(
+                differential, common_mode, query_validity(key_padding_mask, self_attention)
+            )
+        else:
+            self.last_cmrr = None
+
+        # The norm runs in its weight's dtype (float32 under autocast), then casts back.
+        normed = self.subln(differential.to(self.subln.weight.dtype)).to(differential.dtype)
+        heads_out = normed * (1.0 - self.lambda_init)  # (b, h, n, 2e)
+        merged = heads_out.transpose(1, 2).reshape(b, n, self.dim)  # (b, n, d)
+        weights = None
+        if need_weights and probs is not None:
+            weights = probs[:, :, 0] - lam.to(probs.dtype) * probs[:, :, 1]  # (b, h, n, m)
+        return self.out_proj(merged), weights
+
+    def _compute_dtype(self, query: torch.Tensor) -> torch.dtype:
+        """dtype that projections produce under autocast (the mask must match it for SDPA)."""
+        return torch.get_autocast_dtype(query.device.type)

@@ -1,0 +1,38 @@
+"""Entry point of the ``rvaf`` command.
+
+Each command parses its arguments, calls one library function and presents the result; heavy
+imports (torch, mujoco) happen inside the commands so that ``rvaf --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from rvaf_cli import __version__
+
+app = typer.Typer(
+    name="rvaf",
+    help="RVAF: multi-view robotic manipulation with AmpAttention.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"rvaf {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """RVAF: multi-view robotic manipulation with AmpAttention."""
+
+
+def main() -> None:
+    """Run the ``rvaf`` command line."""
+    app()
