@@ -54,7 +54,7 @@ CASES = _cases()
 
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("case", sorted(CASES))
-@pytest.mark.parametrize("strategy", ["pad_qk", "full_value"])
+@pytest.mark.parametrize("strategy", ["pad_qk", "full_value", "split_value"])
 def test_outputs_and_gradients_match(variant: str, case: str, strategy: str) -> None:
     fast, ref = _pair(variant, strategy)
     kwargs = CASES[case]

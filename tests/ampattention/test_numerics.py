@@ -97,7 +97,7 @@ def test_torch_compile_runs_and_agrees() -> None:
 @pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
-@pytest.mark.parametrize("strategy", ["pad_qk", "full_value"])
+@pytest.mark.parametrize("strategy", ["pad_qk", "full_value", "split_value"])
 def test_cuda_half_precision_matches_float32_reference(dtype: torch.dtype, strategy: str) -> None:
     torch.manual_seed(0)
     fast = AmpAttention(128, 2, sdpa_strategy=strategy).cuda()

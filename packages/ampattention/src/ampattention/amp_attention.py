@@ -96,9 +96,10 @@ class AmpAttention(CmrrRecorder, nn.Module):
             raise ValueError(
                 f"implementation must be 'sdpa' or 'reference', got {implementation!r}"
             )
-        if sdpa_strategy not in ("pad_qk", "full_value"):
+        if sdpa_strategy not in ("pad_qk", "full_value", "split_value"):
             raise ValueError(
-                f"sdpa_strategy must be 'pad_qk' or 'full_value', got {sdpa_strategy!r}"
+                "sdpa_strategy must be 'pad_qk', 'full_value' or 'split_value', "
+                f"got {sdpa_strategy!r}"
             )
         factory = {"device": device, "dtype": dtype}
         self.dim = dim
@@ -253,7 +254,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
                 strategy=self.sdpa_strategy,
             )
         lam = self.current_lambda().to(maps_out.dtype)
-        a2, a1 = maps_out[:, :, 0], maps_out[:, :, 1]  # (b, h, n, 2e) each
+        a2, a1 = maps_out.unbind(dim=2)  # (b, h, n, 2e) each; one backward op, not two
         differential = a2 - lam * a1  # (b, h, n, 2e)
 
         if self.variant == "amp" and torch.is_grad_enabled():

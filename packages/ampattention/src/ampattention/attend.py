@@ -32,7 +32,7 @@ import torch.nn.functional as F
 
 from ampattention.precision import at_least_float32
 
-SdpaStrategy = Literal["pad_qk", "full_value"]
+SdpaStrategy = Literal["pad_qk", "full_value", "split_value"]
 
 
 def _scores_reference(
@@ -102,11 +102,21 @@ def differential_maps_sdpa(
     pairs, m, full = v.shape[1], v.shape[2], v.shape[3]
     # Every map of a pair reads the pair's value: (b, h, m, 2e) -> (b, 2h, m, 2e).
     v_per_map = v.unsqueeze(2).expand(b, pairs, 2, m, full).reshape(b, g, m, full)
+    if strategy == "split_value":
+        halves = [
+            F.scaled_dot_product_attention(
+                q, k, half, attn_mask=mask, dropout_p=dropout_p, is_causal=is_causal
+            )
+            for half in v_per_map.chunk(2, dim=-1)
+        ]  # 2 × (b, 2h, n, e)
+        return torch.cat(halves, dim=-1).view(b, pairs, 2, n, full)
     if strategy == "pad_qk":
-        q = torch.cat([q, q.new_zeros(b, g, n, full - e)], dim=-1)  # (b, 2h, n, 2e)
-        k = torch.cat([k, k.new_zeros(b, g, m, full - e)], dim=-1)  # (b, 2h, m, 2e)
+        q = F.pad(q, (0, full - e))  # (b, 2h, n, 2e)
+        k = F.pad(k, (0, full - e))  # (b, 2h, m, 2e)
     elif strategy != "full_value":
-        raise ValueError(f"strategy must be 'pad_qk' or 'full_value', got {strategy!r}")
+        raise ValueError(
+            f"strategy must be 'pad_qk', 'full_value' or 'split_value', got {strategy!r}"
+        )
     outputs = F.scaled_dot_product_attention(
         q,
         k,

@@ -1,0 +1,200 @@
+"""Forward+backward time and peak memory of AmpAttention against standard attention.
+
+Compares, at the same width and head width and in one run:
+
+* ``amp``:       ``AmpAttention(variant="amp")``, the paper's layer with its CMRR term;
+* ``amp+split``: the same with ``sdpa_strategy="split_value"`` (less memory, more time);
+* ``amp_no_cmrr``: the differential layer without the CMRR term;
+* ``standard``:  ``AmpAttention(variant="standard")``, plain attention through the same code;
+* ``nn.MHA``:    ``torch.nn.MultiheadAttention`` (batch first, bias-free).
+
+Time: the median of ``--reps`` forward+backward passes per layer, the layers interleaved so
+that the machine's noise falls on all of them alike. Memory: each layer runs once in a fresh
+subprocess and the peak resident memory above the memory held before the pass is read from
+``/proc/self/status`` (VmHWM after resetting it), with glibc's mmap threshold lowered so that
+freed tensors go back to the system. On CUDA it uses ``torch.cuda.max_memory_allocated``.
+
+Usage: ``uv run benchmarks/bench_ampattention.py [--sizes quickstart paper] [--device cpu]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+import ampattention
+
+
+@dataclass(frozen=True)
+class BenchSize:
+    """One attention workload: a batch of sequences of ``tokens`` tokens of width ``dim``."""
+
+    name: str
+    dim: int  # model width
+    standard_heads: int  # heads of the standard attention; AmpAttention uses half as pairs
+    tokens: int  # sequence length (views × patches + text tokens)
+    batch: int
+    note: str
+
+
+SIZES = {
+    # The rvaf-model quickstart preset's inter-view stage: 3 views of 8×8 patches + 16 text tokens.
+    "quickstart": BenchSize("quickstart", 128, 4, 3 * 64 + 16, 8, "3×64 + 16 tokens, width 128"),
+    # The paper's size: width 512, 8 heads of 64, 3 views × 16×16 patches + 77 CLIP tokens.
+    "paper": BenchSize("paper", 512, 8, 3 * 256 + 77, 2, "3×256 + 77 tokens, width 512"),
+}
+# "amp+split" is the "amp" layer with sdpa_strategy="split_value": less memory, more time.
+LAYERS = ("amp", "amp+split", "amp_no_cmrr", "standard", "nn.MHA")
+
+
+def build_layer(kind: str, size: BenchSize, device: str) -> nn.Module:
+    pairs = size.standard_heads // 2
+    if kind == "nn.MHA":
+        return nn.MultiheadAttention(
+            size.dim, size.standard_heads, bias=False, batch_first=True
+        ).to(device)
+    variant, _, strategy = kind.partition("+")
+    return ampattention.AmpAttention(
+        size.dim,
+        pairs,
+        depth=2,
+        variant=variant,
+        sdpa_strategy="split_value" if strategy == "split" else "pad_qk",
+    ).to(device)
+
+
+def step(kind: str, layer: nn.Module, x: torch.Tensor) -> None:
+    """One forward + backward, with the CMRR loss added for the variant that has it."""
+    out = layer(x, x, x, need_weights=False)[0] if kind == "nn.MHA" else layer(x)
+    loss = out.square().mean()
+    if kind.startswith("amp") and kind != "amp_no_cmrr":
+        loss = loss + 0.01 * ampattention.cmrr_loss(layer)
+    loss.backward()
+    layer.zero_grad(set_to_none=True)
+    x.grad = None
+
+
+def time_layers(size: BenchSize, device: str, reps: int, dtype: torch.dtype) -> dict[str, float]:
+    torch.manual_seed(0)
+    layers = {kind: build_layer(kind, size, device).to(dtype) for kind in LAYERS}
+    x = torch.randn(
+        size.batch, size.tokens, size.dim, device=device, dtype=dtype, requires_grad=True
+    )
+    for kind, layer in layers.items():  # warm-up: kernel selection, allocator, thread pools
+        step(kind, layer, x)
+    samples: dict[str, list[float]] = {kind: [] for kind in LAYERS}
+    for _ in range(reps):
+        for kind, layer in layers.items():
+            if device == "cuda":
+                torch.cuda.synchronize()
+            start = time.perf_counter()
+            step(kind, layer, x)
+            if device == "cuda":
+                torch.cuda.synchronize()
+            samples[kind].append(time.perf_counter() - start)
+    return {kind: statistics.median(values) * 1e3 for kind, values in samples.items()}
+
+
+def _resident_kib(field: str) -> int:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith(field):
+                return int(line.split()[1])
+    raise RuntimeError(f"{field} not found in /proc/self/status")
+
+
+def peak_memory_child(kind: str, size_name: str, device: str, dtype_name: str) -> None:
+    """Subprocess body: print the peak extra memory (MiB) of one forward+backward pass."""
+    size = SIZES[size_name]
+    dtype = getattr(torch, dtype_name)
+    torch.manual_seed(0)
+    layer = build_layer(kind, size, device).to(dtype)
+    x = torch.randn(
+        size.batch, size.tokens, size.dim, device=device, dtype=dtype, requires_grad=True
+    )
+    if device == "cuda":
+        step(kind, layer, x)
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+        before = torch.cuda.memory_allocated()
+        step(kind, layer, x)
+        torch.cuda.synchronize()
+        print(json.dumps({"peak_mib": (torch.cuda.max_memory_allocated() - before) / 2**20}))
+        return
+    step(kind, layer, x)  # first pass allocates the gradients' lasting buffers, thread pools
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
+    before = _resident_kib("VmRSS:")
+    with open("/proc/self/clear_refs", "w") as clear:
+        clear.write("5")  # reset VmHWM to the current resident size
+    step(kind, layer, x)
+    print(json.dumps({"peak_mib": (_resident_kib("VmHWM:") - before) / 1024}))
+
+
+def peak_memory(kind: str, size: BenchSize, device: str, dtype_name: str) -> float:
+    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536", MALLOC_TRIM_THRESHOLD_="0")
+    result = subprocess.run(
+        [sys.executable, __file__, "--child", kind, size.name, device, dtype_name],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
+    return json.loads(result.stdout.strip().splitlines()[-1])["peak_mib"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--sizes", nargs="+", choices=sorted(SIZES), default=["quickstart", "paper"]
+    )
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
+    parser.add_argument("--reps", type=int, default=15)
+    parser.add_argument("--json", help="also write the results to this JSON file")
+    parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        peak_memory_child(*args.child)
+        return
+
+    dtype = getattr(torch, args.dtype)
+    print(
+        f"torch {torch.__version__}, device {args.device}, {args.dtype}, "
+        f"{torch.get_num_threads()} CPU threads, median of {args.reps} forward+backward passes"
+    )
+    results = []
+    for size_name in args.sizes:
+        size = SIZES[size_name]
+        times = time_layers(size, args.device, args.reps, dtype)
+        memory = {kind: peak_memory(kind, size, args.device, args.dtype) for kind in LAYERS}
+        print(
+            f"\n{size.name}: {size.note}, {size.standard_heads} standard heads of "
+            f"{size.dim // size.standard_heads}, batch {size.batch}"
+        )
+        print("| layer | fwd+bwd ms | × standard | peak MiB | × standard |")
+        print("|---|---:|---:|---:|---:|")
+        for kind in LAYERS:
+            print(
+                f"| {kind} | {times[kind]:.1f} | {times[kind] / times['standard']:.2f} | "
+                f"{memory[kind]:.1f} | {memory[kind] / memory['standard']:.2f} |"
+            )
+        results.append({"size": asdict(size), "time_ms": times, "peak_mib": memory})
+    if args.json:
+        with open(args.json, "w") as out:
+            json.dump(
+                {"device": args.device, "dtype": args.dtype, "results": results}, out, indent=2
+            )
+
+
+if __name__ == "__main__":
+    main()
