@@ -1,0 +1,148 @@
+"""Rotations and rigid transforms in the project's one convention.
+
+Quaternions are unit (x, y, z, w), scalar last, everywhere in RVAF's own data (as scipy and
+RLBench order them). MuJoCo stores (w, x, y, z); convert with the two functions here and nowhere
+else. Euler angles are extrinsic x-y-z (rotate about the base x axis, then y, then z), which
+scipy calls "xyz": R = Rz(γ)·Ry(β)·Rx(α). Transforms are 4×4 float64 matrices ``T_a_b`` that map
+points in frame b to frame a.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# MuJoCo cameras look along −z with +y up; OpenCV cameras look along +z with +y down. The same
+# camera body, expressed in the OpenCV axes: flip y and z.
+MUJOCO_TO_OPENCV_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """(…, 4) scalar-first (MuJoCo) → scalar-last (RVAF)."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
+def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """(…, 4) scalar-last (RVAF) → scalar-first (MuJoCo)."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
+
+
+def normalize_quat(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion with w ≥ 0 (q and −q are the same rotation; one canonical sign)."""
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(norm < 1e-12) or not np.all(np.isfinite(q)):
+        raise ValueError(f"quaternion must be finite and non-zero, got {q}")
+    q = q / norm
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(…, 4) quaternion (x, y, z, w) → (…, 3, 3) rotation matrix."""
+    x, y, z, w = np.moveaxis(normalize_quat(q), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix → quaternion (x, y, z, w) with w ≥ 0.
+
+    Uses the largest of the four diagonal combinations (Shepperd's method), which stays accurate
+    near 180° rotations where the trace-only formula loses precision.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3):
+        raise ValueError(f"expected a (3, 3) rotation matrix, got shape {R.shape}")
+    trace = np.trace(R)
+    candidates = [trace, R[0, 0], R[1, 1], R[2, 2]]
+    k = int(np.argmax(candidates))
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    elif k == 1:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif k == 2:
+        s = 2.0 * np.sqrt(1.0 - R[0, 0] + R[1, 1] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 - R[0, 0] - R[1, 1] + R[2, 2])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4, (R[1, 0] - R[0, 1]) / s]
+    return normalize_quat(np.array(q))
+
+
+def _axis_rotation(axis: int, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.eye(3)
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R
+
+
+def euler_xyz_to_matrix(angles: np.ndarray) -> np.ndarray:
+    """Extrinsic x-y-z Euler angles (radians) → rotation matrix Rz(γ)·Ry(β)·Rx(α)."""
+    alpha, beta, gamma = np.asarray(angles, dtype=np.float64)
+    return _axis_rotation(2, gamma) @ _axis_rotation(1, beta) @ _axis_rotation(0, alpha)
+
+
+def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix → extrinsic x-y-z Euler angles in [−π, π) (β in [−π/2, π/2]).
+
+    At gimbal lock (|β| = π/2) α is set to 0 and the whole rotation about z goes into γ.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    beta = np.arcsin(np.clip(-R[2, 0], -1.0, 1.0))
+    if abs(R[2, 0]) < 1.0 - 1e-9:
+        alpha = np.arctan2(R[2, 1], R[2, 2])
+        gamma = np.arctan2(R[1, 0], R[0, 0])
+    else:
+        alpha = 0.0
+        gamma = np.arctan2(-R[0, 1], R[1, 1])
+    return wrap_angle(np.array([alpha, beta, gamma]))
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles (radians) wrapped into [−π, π)."""
+    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
+def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """4×4 transform from a (3, 3) rotation and a (3,) translation in metres."""
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = translation
+    return T
+
+
+def pose_to_transform(position: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """4×4 transform of a pose given as position (3,) and quaternion (x, y, z, w)."""
+    return make_transform(quat_to_matrix(quat_xyzw), position)
+
+
+def invert_transform(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4×4 transform (transpose of the rotation, no general inverse)."""
+    R, t = T[:3, :3], T[:3, 3]
+    return make_transform(R.T, -R.T @ t)
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4×4 transform to (…, 3) points."""
+    points = np.asarray(points, dtype=np.float64)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def is_rotation(R: np.ndarray, atol: float = 1e-6) -> bool:
+    """Whether R is orthonormal with determinant +1."""
+    R = np.asarray(R, dtype=np.float64)
+    return (
+        R.shape == (3, 3)
+        and bool(np.allclose(R.T @ R, np.eye(3), atol=atol))
+        and abs(np.linalg.det(R) - 1.0) < atol
+    )
