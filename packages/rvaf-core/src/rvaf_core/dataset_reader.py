@@ -1,0 +1,278 @@
+"""Read an RVAF dataset (format version 1) back into observations and keyframe actions.
+
+Every file is treated as untrusted: the reader checks the format version, the presence, dtype
+and shape of every array, the frame counts between arrays, the keyframe indices and the values
+(finite non-negative depth, rigid extrinsics, unit quaternions) and raises ``DatasetError``
+naming the file and the problem. Entries whose names start with ``.`` (a crashed writer's
+temporary directories) are never listed.
+
+Training pairs (docs/ARCHITECTURE.md): sample i of an episode is the observation at frame
+``keyframe_indices[i - 1]`` (frame 0 for the first) with the target ``keyframe_actions[i]``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load_file
+
+from rvaf_core.cameras import CameraParams
+from rvaf_core.dataset_format import (
+    ARRAYS_FILE,
+    DATASET_JSON,
+    EPISODE_JSON,
+    EPISODES_DIR,
+    FORMAT_VERSION,
+    SOURCES,
+    DatasetError,
+    DatasetInfo,
+    check_arrays,
+    complete_episode_indices,
+    episode_dir_name,
+    read_json,
+)
+from rvaf_core.types import CameraFrame, KeyframeAction, Observation
+
+
+@dataclass(frozen=True, eq=False)
+class Episode:
+    """One recorded episode: its metadata, its stored frames and its keyframe targets."""
+
+    task: str
+    index: int
+    instruction: str  # the language goal given to the policy
+    variation: int  # in [0, the task's variation count)
+    seed: int
+    source: str  # "sim" or "real"
+    success: bool  # whether the demonstration reached the goal
+    cameras: tuple[str, ...]
+    frames: list[Observation]  # the F stored frames (not necessarily every recorded one)
+    keyframe_indices: tuple[int, ...]  # (K,) indices into ``frames``, increasing
+    keyframe_actions: list[KeyframeAction]  # (K,) targets
+    extra: dict  # the writer's additional JSON metadata
+
+    def __post_init__(self) -> None:
+        if len(self.keyframe_indices) != len(self.keyframe_actions):
+            raise ValueError(
+                f"{len(self.keyframe_indices)} keyframe indices but "
+                f"{len(self.keyframe_actions)} keyframe actions"
+            )
+        if any(not 0 <= i < len(self.frames) for i in self.keyframe_indices):
+            raise ValueError(
+                f"keyframe indices {list(self.keyframe_indices)} out of range for "
+                f"{len(self.frames)} frames"
+            )
+
+    def samples(self) -> list[tuple[Observation, KeyframeAction]]:
+        """The training pairs: (frame ``keyframe_indices[i - 1]``, or 0 for i = 0; action i)."""
+        starts = [0, *self.keyframe_indices[:-1]]
+        return [
+            (self.frames[start], action)
+            for start, action in zip(starts, self.keyframe_actions, strict=True)
+        ]
+
+
+class Dataset:
+    """A dataset directory opened for reading; ``dataset.json`` is checked on opening."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no such dataset directory")
+        self.info = DatasetInfo.read(self.root / DATASET_JSON)
+
+    @property
+    def format_version(self) -> int:
+        return self.info.format_version
+
+    @property
+    def creator(self) -> str:
+        return self.info.creator
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return self.info.cameras
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(H, W) pixels."""
+        return self.info.image_size
+
+    @property
+    def scene_bounds(self) -> np.ndarray:
+        """(6,) float64 metres: x_min, y_min, z_min, x_max, y_max, z_max in the base frame."""
+        return np.array(self.info.scene_bounds, dtype=np.float64)
+
+    @property
+    def tasks(self) -> dict[str, int]:
+        """Task name → number of variations."""
+        return dict(self.info.tasks)
+
+    @property
+    def config(self) -> dict:
+        return self.info.config
+
+    def episodes(self, task: str | None = None) -> list[tuple[str, int]]:
+        """(task, index) of every complete episode, of one task or of all, sorted."""
+        tasks = sorted(self.info.tasks) if task is None else [self._known(task)]
+        return [
+            (t, i) for t in tasks for i in complete_episode_indices(self.root / EPISODES_DIR / t)
+        ]
+
+    def load_episode(self, task: str, index: int) -> Episode:
+        """Load and check one episode; ``DatasetError`` names the bad file and the problem."""
+        directory = self.root / EPISODES_DIR / self._known(task) / episode_dir_name(index)
+        meta_path, arrays_path = directory / EPISODE_JSON, directory / ARRAYS_FILE
+        meta = _episode_metadata(read_json(meta_path), task, index, self.info, meta_path)
+        arrays = _read_arrays(arrays_path)
+        sizes = check_arrays(arrays, self.info.cameras, self.info.image_size, str(arrays_path))
+        if sizes["F"] != meta["num_frames"]:
+            raise DatasetError(
+                f"{arrays_path}: holds {sizes['F']} frames but {meta_path.name} says "
+                f"num_frames = {meta['num_frames']}"
+            )
+        indices = arrays["keyframe_indices"].tolist()
+        if indices != meta["keyframe_indices"]:
+            raise DatasetError(
+                f"{arrays_path}: keyframe_indices {indices} differ from {meta_path.name}'s "
+                f"{meta['keyframe_indices']}"
+            )
+        try:
+            frames = [_observation(arrays, self.info, f) for f in range(sizes["F"])]
+        except ValueError as err:  # DepthError and the types' checks
+            raise DatasetError(f"{arrays_path}: {err}") from err
+        actions = []
+        for k, row in enumerate(arrays["keyframe_actions"]):
+            try:
+                actions.append(KeyframeAction.from_vector(row))
+            except ValueError as err:
+                raise DatasetError(f"{arrays_path}: keyframe_actions row {k}: {err}") from err
+        return Episode(
+            task=task,
+            index=int(index),
+            instruction=meta["instruction"],
+            variation=meta["variation"],
+            seed=meta["seed"],
+            source=meta["source"],
+            success=meta["success"],
+            cameras=self.info.cameras,
+            frames=frames,
+            keyframe_indices=tuple(indices),
+            keyframe_actions=actions,
+            extra=meta["extra"],
+        )
+
+    def samples(self, task: str, index: int) -> list[tuple[Observation, KeyframeAction]]:
+        """The (observation, target action) training pairs of one episode (Episode.samples)."""
+        return self.load_episode(task, index).samples()
+
+    def _known(self, task: str) -> str:
+        if task not in self.info.tasks:
+            raise DatasetError(
+                f"{self.root / DATASET_JSON}: unknown task {task!r}; the tasks are "
+                f"{sorted(self.info.tasks)}"
+            )
+        return task
+
+
+# episode.json field → the Python types it may have (bool is not accepted as an int).
+_EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
+    "format_version": (int,),
+    "task": (str,),
+    "episode_index": (int,),
+    "instruction": (str,),
+    "variation": (int,),
+    "seed": (int,),
+    "source": (str,),
+    "success": (bool,),
+    "num_frames": (int,),
+    "keyframe_indices": (list,),
+    "cameras": (list,),
+    "extra": (dict,),
+}
+
+
+def _episode_metadata(meta: dict, task: str, index: int, info: DatasetInfo, path: Path) -> dict:
+    for key, types in _EPISODE_FIELDS.items():
+        if key not in meta:
+            raise DatasetError(f"{path}: missing field {key!r}")
+        value = meta[key]
+        if not isinstance(value, types) or (bool not in types and isinstance(value, bool)):
+            raise DatasetError(
+                f"{path}: field {key!r} must be {' or '.join(t.__name__ for t in types)}, "
+                f"got {value!r}"
+            )
+    if meta["format_version"] != FORMAT_VERSION:
+        raise DatasetError(
+            f"{path}: format version {meta['format_version']} is not supported; this reader "
+            f"reads version {FORMAT_VERSION}"
+        )
+    if (meta["task"], meta["episode_index"]) != (task, index):
+        raise DatasetError(
+            f"{path}: describes task {meta['task']!r} episode {meta['episode_index']}, "
+            f"expected {task!r} episode {index}"
+        )
+    if not all(isinstance(c, str) for c in meta["cameras"]):
+        raise DatasetError(f"{path}: cameras must be names, got {meta['cameras']}")
+    unknown = [c for c in meta["cameras"] if c not in info.cameras]
+    if unknown or sorted(meta["cameras"]) != sorted(info.cameras):
+        raise DatasetError(
+            f"{path}: cameras {meta['cameras']} (unknown: {unknown}) differ from the "
+            f"dataset's {list(info.cameras)}"
+        )
+    if meta["source"] not in SOURCES:
+        raise DatasetError(f"{path}: source must be one of {SOURCES}, got {meta['source']!r}")
+    if not 0 <= meta["variation"] < info.tasks[task]:
+        raise DatasetError(
+            f"{path}: variation {meta['variation']} out of range [0, {info.tasks[task]})"
+        )
+    if not all(isinstance(i, int) and not isinstance(i, bool) for i in meta["keyframe_indices"]):
+        raise DatasetError(f"{path}: keyframe_indices must be integers")
+    return meta
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing file")
+    try:
+        return load_file(path)
+    except (SafetensorError, OSError, ValueError, TypeError) as err:  # truncated, garbage, …
+        raise DatasetError(f"{path}: not a valid safetensors file ({err})") from err
+
+
+def _observation(arrays: dict[str, np.ndarray], info: DatasetInfo, f: int) -> Observation:
+    """Frame ``f`` as an ``Observation``, its cameras rebuilt from that frame's parameters."""
+    height, width = info.image_size
+    cameras = {}
+    for name in info.cameras:
+        seg = arrays.get(f"segmentation/{name}")
+        try:
+            params = CameraParams(
+                name,
+                width,
+                height,
+                arrays[f"intrinsics/{name}"][f],
+                arrays[f"extrinsics/{name}"][f],
+            )
+            cameras[name] = CameraFrame(
+                params,
+                arrays[f"rgb/{name}"][f],
+                arrays[f"depth/{name}"][f],
+                None if seg is None else seg[f],
+            )
+        except ValueError as err:
+            raise ValueError(f"frame {f} camera {name!r}: {err}") from err
+    try:
+        return Observation(
+            cameras=cameras,
+            joint_positions=arrays["joint_positions"][f],
+            gripper_opening=float(arrays["gripper_opening"][f]),
+            gripper_pose=arrays["gripper_pose"][f],
+            timestamp=float(arrays["timestamps"][f]),
+        )
+    except ValueError as err:
+        raise ValueError(f"frame {f}: {err}") from err
