@@ -1,9 +1,12 @@
 """MuJoCo task suite of RVAF, modelled on RLBench.
 
-Planned contents (see ``docs/ARCHITECTURE.md``): the arm and scene models, the four RGB-D
-cameras, tasks with variations and success checks, scripted experts, the dataset writer,
-evaluation in simulation and a simulated arm behind the robot bridge. Nothing is implemented
-yet.
+The arm and table scene, the four RGB-D cameras, tasks with variations and success checks,
+scripted experts, dataset collection and evaluation in simulation. See ``docs/ARCHITECTURE.md``.
 """
+
+import os
+
+# Headless rendering through EGL unless the user chose a backend; must precede any mujoco import.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
