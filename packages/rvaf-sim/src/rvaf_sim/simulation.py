@@ -150,6 +150,7 @@ class Simulation:
         self.data.ctrl[self._gripper_ctrl] = GRIPPER_OPEN_WIDTH
         mujoco.mj_forward(self.model, self.data)
         self._settle_objects()
+        self.task.on_reset(self)
 
     # ------------------------------------------------------------------ state
 

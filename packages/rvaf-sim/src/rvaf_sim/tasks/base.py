@@ -53,6 +53,11 @@ class Task(ABC):
     def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
         """The scripted demonstration: keyframe actions, computed from the live state."""
 
+    def on_reset(self, sim: Simulation) -> None:
+        """Called once when the episode's simulation is ready (the arm at home, objects at
+        rest): a task whose success depends on history subscribes to ``sim.add_tick_listener``
+        here, so that it watches every policy, not only its expert."""
+
     def relevant_bodies(self) -> tuple[str, ...]:
         """Bodies that the instruction is about (task-relevant regions for attention metrics)."""
         return ()
