@@ -220,11 +220,15 @@ class Simulation:
             timestamp=float(self.data.time),
         )
 
-    def observe_state(self, qpos: np.ndarray, qvel: np.ndarray) -> Observation:
-        """Observation of a recorded state (restores it, renders, and keeps it restored)."""
+    def restore_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Put the simulation back into a recorded state (positions and velocities)."""
         self.data.qpos[:] = qpos
         self.data.qvel[:] = qvel
         mujoco.mj_forward(self.model, self.data)
+
+    def observe_state(self, qpos: np.ndarray, qvel: np.ndarray) -> Observation:
+        """Observation of a recorded state (restores it, renders, and keeps it restored)."""
+        self.restore_state(qpos, qvel)
         return self.observe()
 
     def close(self) -> None:

@@ -57,6 +57,7 @@ class Task(ABC):
         """Called once when the episode's simulation is ready (the arm at home, objects at
         rest): a task whose success depends on history subscribes to ``sim.add_tick_listener``
         here, so that it watches every policy, not only its expert."""
+        return  # most tasks judge success from the final state alone
 
     def relevant_bodies(self) -> tuple[str, ...]:
         """Bodies that the instruction is about (task-relevant regions for attention metrics)."""
