@@ -9,6 +9,7 @@ from __future__ import annotations
 import typer
 
 from rvaf_cli import __version__
+from rvaf_cli.commands.sim_commands import collect_command, tasks_command
 
 app = typer.Typer(
     name="rvaf",
@@ -31,6 +32,10 @@ def _root(
     ),
 ) -> None:
     """RVAF: multi-view robotic manipulation with AmpAttention."""
+
+
+app.command("tasks")(tasks_command)
+app.command("collect")(collect_command)
 
 
 def main() -> None:

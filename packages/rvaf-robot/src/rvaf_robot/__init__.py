@@ -1,8 +1,14 @@
-"""The robot side of RVAF, importing no torch.
+"""The robot side of RVAF, importing no torch (and no MuJoCo).
 
-Planned contents (see ``docs/ARCHITECTURE.md``): Placo inverse kinematics and ruckig
-jerk-limited trajectories for the 6-DoF arm, the Zenoh camera and arm bridge, the CAN gripper
-driver and the safety layer. Nothing is implemented yet.
+Contents so far (see ``docs/ARCHITECTURE.md`` for the whole plan):
+
+* ``rvaf_robot.assets``: the robot description, a UR5e-like arm with a parallel gripper (MJCF),
+  shared by the simulator and the kinematics;
+* ``rvaf_robot.kinematics``: Placo forward and inverse kinematics of the tool frame;
+* ``rvaf_robot.trajectory``: ruckig jerk-limited joint trajectories sampled at 200 Hz;
+* ``rvaf_robot.errors``: ``UnreachablePoseError``.
+
+Still to come: the Zenoh bridge, the CAN gripper driver, safety and calibration.
 """
 
 __version__ = "0.1.0"

@@ -1,0 +1,78 @@
+"""The rig's camera parameters agree with MuJoCo, and depth back-projects onto the objects."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from rvaf_core.cameras import backproject, project
+from rvaf_sim.camera_rig import CAMERA_NAMES
+from rvaf_sim.simulation import Simulation
+
+BLOCK_HALF = 0.025
+
+
+@pytest.fixture(scope="module")
+def scene():
+    with Simulation("pick_and_lift", seed=3) as sim:
+        yield sim, sim.observe()
+
+
+@pytest.mark.parametrize("camera", CAMERA_NAMES)
+def test_block_pixels_back_project_onto_the_block(scene, camera: str) -> None:
+    sim, observation = scene
+    frame = observation.cameras[camera]
+    mask = frame.segmentation == sim.body_id("block")
+    if camera == "wrist" and mask.sum() == 0:
+        pytest.skip("the block is outside the wrist camera's view at home")
+    assert mask.sum() > 5, f"the block is not visible from {camera}"
+    points, valid = backproject(frame.depth, frame.camera)
+    block = sim.body_pose("block")
+    local = (points[mask & valid] - block[:3, 3]) @ block[:3, :3]  # into the block's frame
+    # Every back-projected point lies on the block: within its half-size plus 3 mm.
+    assert np.abs(local).max() <= BLOCK_HALF + 0.003
+
+
+@pytest.mark.parametrize("camera", CAMERA_NAMES)
+def test_the_block_centre_projects_onto_block_pixels(scene, camera: str) -> None:
+    sim, observation = scene
+    frame = observation.cameras[camera]
+    uv, z = project(sim.body_pose("block")[:3, 3], frame.camera)
+    u, v = np.round(uv).astype(int)
+    if not (0 <= u < frame.camera.width and 0 <= v < frame.camera.height) or z <= 0:
+        pytest.skip(f"the block centre is outside the {camera} image")
+    window = frame.segmentation[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2]
+    assert (window == sim.body_id("block")).any()
+
+
+def test_intrinsics_and_extrinsics_match_the_model(scene) -> None:
+    sim, observation = scene
+    for name, frame in observation.cameras.items():
+        cam = sim.model.camera(name).id
+        fovy = np.radians(sim.model.cam_fovy[cam])
+        expected_f = frame.camera.height / (2 * np.tan(fovy / 2))
+        assert frame.camera.intrinsics[1, 1] == pytest.approx(expected_f)
+        np.testing.assert_allclose(frame.camera.extrinsics[:3, 3], sim.data.cam_xpos[cam])
+        # OpenCV z (forward) is MuJoCo's −z.
+        forward = -sim.data.cam_xmat[cam].reshape(3, 3)[:, 2]
+        np.testing.assert_allclose(frame.camera.extrinsics[:3, 2], forward, atol=1e-12)
+
+
+def test_images_have_the_documented_types(scene) -> None:
+    _, observation = scene
+    assert set(observation.cameras) == set(CAMERA_NAMES)
+    for frame in observation.cameras.values():
+        assert frame.rgb.shape == (128, 128, 3)
+        assert frame.rgb.dtype == np.uint8
+        assert frame.depth.dtype == np.float32
+        assert np.isfinite(frame.depth).all()
+        assert frame.segmentation.dtype == np.int32
+        assert (frame.depth[frame.segmentation == -1] == 0).all()
+
+
+def test_rendering_runs_headless_through_egl() -> None:
+    import os
+
+    assert os.environ.get("MUJOCO_GL") in ("egl", "osmesa")
+    assert mujoco.__version__
