@@ -1,0 +1,41 @@
+"""SE(3) augmentation of a sample's cloud and target together (RVT-2 / PerAct): a random
+translation of up to ±12.5% of the bounds per axis and a random yaw of up to ±45° about the
+cube's vertical axis through its centre. A perturbation that would push the target out of the
+cube is redrawn (up to 10 times, then the sample is kept as it is).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, quat_to_matrix
+from rvaf_model.training_data import Sample
+
+TARGET_MARGIN = 0.95  # the target must stay within this fraction of the cube
+
+
+def augment(
+    sample: Sample, rng: np.random.Generator, translation: float, yaw_degrees: float
+) -> Sample:
+    """A perturbed copy of ``sample``; ``translation`` is a fraction of the bounds' size."""
+    for _ in range(10):
+        shift = rng.uniform(-1, 1, size=3) * translation * 2.0  # the cube is 2 units wide
+        yaw = np.radians(rng.uniform(-yaw_degrees, yaw_degrees))
+        rotation = euler_xyz_to_matrix([0.0, 0.0, yaw])
+        target = rotation @ sample.target_position + shift
+        if np.all(np.abs(target) <= TARGET_MARGIN):
+            break
+    else:
+        return sample
+    points = (sample.points @ rotation.T.astype(np.float32)) + shift.astype(np.float32)
+    inside = np.all(np.abs(points) <= 1.0, axis=-1)
+    quaternion = matrix_to_quat(rotation @ quat_to_matrix(sample.target_quaternion))
+    return dataclasses.replace(
+        sample,
+        points=points[inside].astype(np.float32),
+        colours=sample.colours[inside],
+        target_position=target.astype(np.float32),
+        target_quaternion=quaternion,
+    )

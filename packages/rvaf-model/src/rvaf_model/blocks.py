@@ -1,0 +1,76 @@
+"""Transformer blocks of RVAF: AmpAttention + GEGLU feed-forward, pre-norm, residual.
+
+Paper §III-D/E: each module holds AmpAttention and a FeedForward of two Linear layers with a
+GEGLU between them, with residual connections. Widths follow RVT-2's feed-forward
+(d → 2·4d → GEGLU → 4d → d).
+
+Axes: b batch, n tokens, d width.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ampattention import AmpAttention
+from rvaf_model.config import AttentionVariant
+
+
+class GEGLUFeedForward(nn.Module):
+    """x → W2 (a ⊙ GELU(g)) with [a; g] = W1 x (Shazeer, 2020)."""
+
+    def __init__(self, dim: int, multiplier: int = 4, dropout: float = 0.0) -> None:
+        super().__init__()
+        hidden = dim * multiplier
+        self.proj_in = nn.Linear(dim, 2 * hidden)
+        self.proj_out = nn.Linear(hidden, dim)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        value, gate = self.proj_in(x).chunk(2, dim=-1)  # (b, n, 4d) each
+        return self.proj_out(self.dropout(value * F.gelu(gate)))
+
+
+class AttentionBlock(nn.Module):
+    """Pre-norm residual block: x + Attn(LN x), then x + FF(LN x)."""
+
+    def __init__(
+        self, dim: int, heads: int, depth: int, variant: AttentionVariant, dropout: float
+    ) -> None:
+        super().__init__()
+        self.norm_attn = nn.LayerNorm(dim)
+        self.attn = AmpAttention(dim, heads, depth=depth, variant=variant, dropout=dropout)
+        self.norm_ff = nn.LayerNorm(dim)
+        self.ff = GEGLUFeedForward(dim, dropout=dropout)
+
+    def forward(
+        self, x: torch.Tensor, key_padding_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        x = x + self.attn(self.norm_attn(x), key_padding_mask=key_padding_mask)
+        return x + self.ff(self.norm_ff(x))
+
+
+class BlockStack(nn.Module):
+    """``count`` blocks whose AmpAttention depths run from ``first_depth`` (λ_init schedule)."""
+
+    def __init__(
+        self,
+        dim: int,
+        heads: int,
+        count: int,
+        first_depth: int,
+        variant: AttentionVariant,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.blocks = nn.ModuleList(
+            AttentionBlock(dim, heads, first_depth + i, variant, dropout) for i in range(count)
+        )
+
+    def forward(
+        self, x: torch.Tensor, key_padding_mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        for block in self.blocks:
+            x = block(x, key_padding_mask)
+        return x

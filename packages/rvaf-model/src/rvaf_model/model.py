@@ -1,0 +1,144 @@
+"""The RVAF network: coarse-to-fine stages over virtual views, and the action heads.
+
+Stage 1 sees the whole scene; with ``coarse_to_fine`` stage 2 re-renders the cloud around
+stage 1's point (in training: the ground truth plus noise, as RVT-2) zoomed by ``zoom`` and
+refines the translation; rotation, gripper and collision come from the last stage.
+
+Axes: b batch, v views, S view size, g grid points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+import ampattention
+from rvaf_model.action_head import ActionHead, ActionLogits
+from rvaf_model.batch import Batch
+from rvaf_model.config import RVAFConfig
+from rvaf_model.heatmap_point import cube_grid, heatmap_scores
+from rvaf_model.losses import rotation_loss, translation_loss
+from rvaf_model.renderer import VirtualViewRenderer
+from rvaf_model.stage_network import StageNetwork
+from rvaf_model.targets import gaussian_heatmaps
+
+
+@dataclass
+class Prediction:
+    position: torch.Tensor  # (b, 3) cube coordinates
+    rotation_bins: torch.Tensor  # (b, 3)
+    gripper_open: torch.Tensor  # (b,) bool
+    ignore_collisions: torch.Tensor  # (b,) bool
+    heatmaps: list[torch.Tensor]  # per stage, (b, v, S, S) probabilities
+    stage_points: list[torch.Tensor]  # per stage, (b, 3) cube coordinates
+
+
+class RVAFModel(nn.Module):
+    def __init__(self, config: RVAFConfig, text_dim: int) -> None:
+        super().__init__()
+        self.config = config
+        self.renderer = VirtualViewRenderer(config.image_size, config.views)
+        self.stages = nn.ModuleList([StageNetwork(config, text_dim)])
+        if config.coarse_to_fine:
+            self.stages.append(StageNetwork(config, text_dim))
+        self.action_head = ActionHead(config.width, len(config.views), config.rotation_bins)
+        self.register_buffer("grid", cube_grid(config.grid_resolution), persistent=False)
+
+    # ------------------------------------------------------------------ rendering
+
+    def _render(self, batch: Batch, center: torch.Tensor | None) -> torch.Tensor:
+        zoom = self.config.zoom if center is not None else 1.0
+        return self.renderer.render(
+            batch.points, batch.colours, batch.valid, center=center, zoom=zoom
+        )
+
+    def _project(self, points: torch.Tensor, center: torch.Tensor | None) -> torch.Tensor:
+        """(b, p, 3) cube points → (b, v, p, 2) pixels in the stage's views."""
+        zoom = self.config.zoom if center is not None else 1.0
+        return self.renderer.project(points, center=center, zoom=zoom)
+
+    # ------------------------------------------------------------------ training
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Loss of eq. 10 and its parts, for a batch with targets."""
+        if not batch.has_targets():
+            raise ValueError("forward() needs a batch with targets; use predict() for inference")
+        config = self.config
+        target = batch.target_position  # (b, 3)
+        losses: dict[str, torch.Tensor] = {}
+        center = None
+        features = pixels = None
+        for index, stage in enumerate(self.stages):
+            if index == 1:
+                noise = (torch.rand_like(target) * 2 - 1) * config.stage2_location_noise
+                center = target + noise
+            heatmaps, features = stage(
+                self._render(batch, center), batch.text, batch.text_mask, batch.proprio
+            )
+            pixels = self._project(target[:, None], center)[:, :, 0]  # (b, v, 2)
+            goal = gaussian_heatmaps(pixels, config.image_size, config.heatmap_sigma)
+            losses[f"translation_{index + 1}"] = translation_loss(heatmaps, goal)
+        condition = self._jittered(batch.rotation_bins)
+        logits = self.action_head(features, pixels, config.image_size, condition)
+        losses["rotation"] = rotation_loss(logits.rotation, batch.rotation_bins)
+        losses["gripper"] = F.cross_entropy(logits.gripper.float(), batch.gripper_open)
+        losses["collision"] = F.cross_entropy(logits.collision.float(), batch.ignore_collisions)
+        task_loss = sum(losses.values())
+        cmrr = ampattention.cmrr_loss(self)
+        loss = task_loss + config.cmrr_weight * cmrr
+        metrics = {name: float(value.detach()) for name, value in losses.items()}
+        metrics["cmrr"] = float(cmrr.detach())
+        metrics["loss"] = float(loss.detach())
+        return loss, metrics
+
+    def _jittered(self, bins: torch.Tensor) -> torch.Tensor:
+        """Teacher-forcing bins with ±jitter (RVT-2), so the later axes learn to tolerate the
+        earlier axes' small mistakes."""
+        jitter = self.config.rotation_jitter_bins
+        if not self.training or jitter == 0:
+            return bins
+        offsets = torch.randint(-jitter, jitter + 1, bins.shape, device=bins.device)
+        return (bins + offsets) % self.config.rotation_bins
+
+    # ------------------------------------------------------------------ inference
+
+    @torch.no_grad()
+    def predict(self, batch: Batch) -> Prediction:
+        config = self.config
+        b = batch.size
+        center = None
+        heatmaps_out, points_out = [], []
+        features = pixels = point = None
+        for index, stage in enumerate(self.stages):
+            if index == 1:
+                center = point
+            heatmaps, features = stage(
+                self._render(batch, center), batch.text, batch.text_mask, batch.proprio
+            )
+            grid = self.grid.to(heatmaps.device)[None].expand(b, -1, -1)  # in this stage's frame
+            scores = heatmap_scores(heatmaps, self.renderer.project(grid), config.image_size)
+            local = grid[torch.arange(b), scores.argmax(dim=1)]  # (b, 3)
+            point = local if center is None else center + local / config.zoom
+            pixels = self._project(point[:, None], center)[:, :, 0]
+            heatmaps_out.append(torch.softmax(heatmaps.flatten(2), -1).view_as(heatmaps))
+            points_out.append(point)
+        logits: ActionLogits = self.action_head(features, pixels, config.image_size, None)
+        bins = torch.stack(
+            [
+                logits.rotation[:, 0].argmax(-1),
+                logits.rotation[:, 1].argmax(-1),
+                logits.rotation[:, 2].argmax(-1),
+            ],
+            dim=1,
+        )
+        return Prediction(
+            position=point,
+            rotation_bins=bins,
+            gripper_open=logits.gripper.argmax(-1) == 1,
+            ignore_collisions=logits.collision.argmax(-1) == 1,
+            heatmaps=heatmaps_out,
+            stage_points=points_out,
+        )

@@ -1,0 +1,81 @@
+"""``RVAFPolicy``: the trained model behind the project's ``Policy`` interface.
+
+``predict(observation, instruction)`` fuses the cameras into a cloud, runs both stages and
+turns the prediction into a ``KeyframeAction`` in the robot base frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rvaf_core.types import KeyframeAction, Observation
+from rvaf_model.batch import Batch
+from rvaf_model.checkpoint import load_config, load_weights
+from rvaf_model.config import RVAFConfig
+from rvaf_model.model import Prediction, RVAFModel
+from rvaf_model.point_cloud import cube_to_base, pad_point_clouds
+from rvaf_model.targets import bins_to_quaternion
+from rvaf_model.text_encoder import TextEncoder, make_text_encoder
+from rvaf_model.training_data import observation_cloud, proprioception
+
+
+class RVAFPolicy:
+    def __init__(
+        self,
+        model: RVAFModel,
+        text_encoder: TextEncoder,
+        *,
+        device: torch.device | str = "cpu",
+        seed: int = 0,
+    ) -> None:
+        self.model = model.to(device).eval()
+        self.config: RVAFConfig = model.config
+        self.text_encoder = text_encoder
+        self.device = torch.device(device)
+        self._seed = seed
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(cls, directory: Path | str, device: str = "cpu") -> RVAFPolicy:
+        config = load_config(Path(directory))
+        encoder = make_text_encoder(
+            config.text_encoder,
+            clip_weights=config.clip_weights,
+            max_tokens=config.text_tokens,
+            device=device,
+        )
+        model = RVAFModel(config, encoder.dim)
+        load_weights(Path(directory), model)
+        return cls(model, encoder, device=device)
+
+    def reset(self) -> None:
+        self.step = 0
+        self._rng = np.random.default_rng(self._seed)
+        self.last_prediction: Prediction | None = None
+
+    def batch_for(self, observation: Observation, instruction: str) -> Batch:
+        points, colours = observation_cloud(observation, self.config, self._rng)
+        cloud_points, cloud_colours, valid = pad_point_clouds([(points, colours)])
+        text, text_mask = self.text_encoder.encode([instruction])
+        proprio = torch.as_tensor(proprioception(observation, self.step))[None]
+        return Batch(cloud_points, cloud_colours, valid, text, text_mask, proprio).to(self.device)
+
+    def predict(self, observation: Observation, instruction: str) -> KeyframeAction:
+        prediction = self.model.predict(self.batch_for(observation, instruction))
+        self.last_prediction = prediction
+        self.step += 1
+        position = cube_to_base(
+            prediction.position[0].cpu().numpy()[None].astype(np.float64), self.config.scene_bounds
+        )[0]
+        quaternion = bins_to_quaternion(
+            prediction.rotation_bins[0].cpu().numpy(), self.config.rotation_bins
+        )
+        return KeyframeAction(
+            position,
+            quaternion,
+            gripper_open=bool(prediction.gripper_open[0]),
+            ignore_collisions=bool(prediction.ignore_collisions[0]),
+        )

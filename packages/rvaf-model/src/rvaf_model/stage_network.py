@@ -1,0 +1,100 @@
+"""One stage of RVAF: virtual views → patches → task-guided intra-view and inter-view
+AmpAttention → per-view translation heatmaps (paper Fig. 2, §III-B/D/E; RVT-2's MVT).
+
+Axes: b batch, v views, c channels, S view size, h/w tokens per side, n = h·w tokens per view,
+t text tokens, d width.
+"""
+
+from __future__ import annotations
+
+import torch
+from einops import rearrange
+from torch import nn
+
+from rvaf_model.blocks import BlockStack
+from rvaf_model.config import RVAFConfig
+from rvaf_model.upsampling import ConvexUpsampleHead
+
+RENDER_CHANNELS = 10  # RGB 3, xyz 3, depth 1, pixel location 3 (RVT-2)
+PROPRIO_DIM = 2  # gripper opening (normalised), episode step (normalised)
+
+
+class StageNetwork(nn.Module):
+    """The multi-view transformer of one coarse-to-fine stage."""
+
+    def __init__(self, config: RVAFConfig, text_dim: int) -> None:
+        super().__init__()
+        self.config = config
+        d, views, side = config.width, len(config.views), config.tokens_per_side
+        self.preprocess = nn.Sequential(
+            nn.Conv2d(RENDER_CHANNELS, d // 2, 1),
+            nn.GroupNorm(8 if d >= 64 else 1, d // 2),
+            nn.LeakyReLU(0.02),
+        )
+        self.patchify = nn.Sequential(
+            nn.Conv2d(d // 2, d, config.patch_size, stride=config.patch_size),
+            nn.GroupNorm(8 if d >= 64 else 1, d),
+            nn.LeakyReLU(0.02),
+        )
+        self.position = nn.Parameter(torch.randn(1, views, side * side, d) * 0.02)
+        self.proprio = nn.Linear(PROPRIO_DIM, d)
+        self.text_proj = nn.Linear(text_dim, d)
+        # The paper's Linear map after concatenating text and view tokens (modality gap).
+        self.fuse = nn.Linear(d, d)
+        self.intra = BlockStack(
+            d, config.heads, config.intra_depth, 0, config.attention, config.dropout
+        )
+        self.inter = BlockStack(
+            d,
+            config.heads,
+            config.inter_depth,
+            config.intra_depth,
+            config.attention,
+            config.dropout,
+        )
+        self.translation_head = ConvexUpsampleHead(d, 1, config.patch_size)
+
+    def forward(
+        self,
+        images: torch.Tensor,  # (b, v, 10, S, S)
+        text: torch.Tensor,  # (b, t, text_dim)
+        text_mask: torch.Tensor,  # (b, t) True = real token
+        proprio: torch.Tensor,  # (b, 2)
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Heatmap logits (b, v, S, S) and token features (b, v, d, h, w)."""
+        b, v = images.shape[:2]
+        side = self.config.tokens_per_side
+        x = rearrange(images, "b v c H W -> (b v) c H W")
+        x = self.patchify(self.preprocess(x))  # (b·v, d, h, w)
+        tokens = rearrange(x, "(b v) d h w -> b v (h w) d", b=b)
+        tokens = tokens + self.position + self.proprio(proprio)[:, None, None, :]
+        words = self.text_proj(text)  # (b, t, d)
+        t = words.shape[1]
+        ignore_words = ~text_mask  # key padding: True = ignore
+        no_pad = torch.zeros(b, v * side * side, dtype=torch.bool, device=images.device)
+
+        if self.config.intra_then_inter:
+            # Task-guided intra-view: every view attends over [text; its own patches].
+            per_view_words = words[:, None].expand(b, v, t, words.shape[-1])
+            sequence = self.fuse(torch.cat([per_view_words, tokens], dim=2))  # (b, v, t+n, d)
+            sequence = rearrange(sequence, "b v m d -> (b v) m d")
+            mask = torch.cat(
+                [ignore_words[:, None].expand(b, v, t), no_pad.view(b, v, -1)], dim=2
+            ).flatten(0, 1)  # (b·v, t+n)
+            sequence = self.intra(sequence, key_padding_mask=mask)
+            tokens = rearrange(sequence[:, t:], "(b v) n d -> b (v n) d", b=b)
+            tokens = self.inter(tokens)  # (b, v·n, d): inter-view over all views
+        else:
+            # RVT-2's order (ablation): views alone first, then text joins all views.
+            sequence = self.intra(rearrange(tokens, "b v n d -> (b v) n d"))
+            sequence = rearrange(sequence, "(b v) n d -> b (v n) d", b=b)
+            sequence = self.fuse(torch.cat([words, sequence], dim=1))  # (b, t + v·n, d)
+            mask = torch.cat([ignore_words, no_pad], dim=1)
+            tokens = self.inter(sequence, key_padding_mask=mask)[:, t:]
+
+        features = rearrange(tokens, "b (v h w) d -> (b v) d h w", v=v, h=side, w=side)
+        heatmaps = self.translation_head(features)  # (b·v, 1, S, S)
+        return (
+            rearrange(heatmaps, "(b v) 1 H W -> b v H W", b=b),
+            rearrange(features, "(b v) d h w -> b v d h w", b=b),
+        )
