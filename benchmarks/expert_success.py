@@ -27,8 +27,11 @@ def main() -> None:
         start = time.perf_counter()
         rate, runs = expert_success_rate(task, seeds)
         per_demo = (time.perf_counter() - start) / len(runs)
-        print(f"| {task} | {rate * 100:.0f}% ({sum(r.success for r in runs)}/{len(runs)}) | "
-              f"{per_demo:.2f} |", flush=True)
+        print(
+            f"| {task} | {rate * 100:.0f}% ({sum(r.success for r in runs)}/{len(runs)}) | "
+            f"{per_demo:.2f} |",
+            flush=True,
+        )
         failures += [(r.task, r.seed, r.failure_reason) for r in runs if not r.success]
     for task, seed, reason in failures[:20]:
         print(f"failed: {task} seed {seed}: {reason}")

@@ -32,9 +32,10 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-MINILM_MAX_TOKENS = 32  # robot instructions are short; 32 word pieces cover RLBench's longest
+MINILM_MAX_TOKENS = 32  # an instruction is one short sentence; longer ones are cut, with a warning
 CLIP_MAX_TOKENS = 77  # CLIP's context length, as in RVT-2
-DEFAULT_CACHE_SIZE = 4096  # distinct instructions kept; a multi-task dataset has a few hundred
+# Distinct instructions kept: 1024 × (32 × 384 floats) = 48 MiB for MiniLM, 154 MiB for CLIP.
+DEFAULT_CACHE_SIZE = 1024
 
 CLIP_LAYOUT = (
     "a Hugging Face CLIP checkpoint directory, e.g. a local copy of openai/clip-vit-base-patch32: "
@@ -169,8 +170,8 @@ class _TransformersTextEncoder(TextEncoder):
                 )
         input_ids = batch["input_ids"].to(self.device)  # (b, t)
         mask = batch["attention_mask"].to(self.device).bool()  # (b, t)
-        # no_grad rather than inference_mode: inference tensors cannot be saved for backward,
-        # so a trainable Linear applied to them would fail in the policy's training step.
+        # no_grad rather than inference_mode: the cache must hold ordinary tensors, since an
+        # inference tensor cannot be saved for backward by the trainable layer that reads it.
         with torch.no_grad():
             hidden = self._model(input_ids=input_ids, attention_mask=mask.long()).last_hidden_state
         tokens = hidden.float() * mask.unsqueeze(-1)  # (b, t, d), zero at padding

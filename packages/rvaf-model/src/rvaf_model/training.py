@@ -55,6 +55,7 @@ class TrainOptions:
     save_every: int = 500  # steps between checkpoints
     progress: bool = True
     tasks: tuple[str, ...] | None = None  # train on these tasks of the dataset only
+    stop_at: int | None = None  # end this run (with a checkpoint) at this step, to resume later
 
 
 @dataclass(frozen=True)
@@ -162,6 +163,8 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
     )
     began = time.perf_counter()
     for step in bar:
+        if options.stop_at is not None and step >= options.stop_at:
+            break
         for group in optimizer.param_groups:
             group["lr"] = _peak_lr(config, world) * learning_rate_factor(
                 step, config.warmup_steps, total_steps
@@ -180,10 +183,11 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
         if rank == 0:
             _log_metrics(out, step, metrics)
             bar.set_postfix(loss=f"{metrics['loss']:.3f}")
-            if (step + 1) % options.save_every == 0 or step + 1 == total_steps:
+            last = step + 1 == total_steps or step + 1 == options.stop_at
+            if (step + 1) % options.save_every == 0 or last:
                 _save(checkpoint, config, model, optimizer, step + 1, metrics)
     seconds = time.perf_counter() - began
-    done = max(total_steps - start, 0)
+    done = max(min(total_steps, options.stop_at or total_steps) - start, 0)
     if rank == 0:
         plot_loss_curve(out / METRICS_FILE, out / CURVE_FILE)
     if dist.is_initialized():

@@ -139,8 +139,11 @@ def record_episode(config: CollectConfig, task: str, index: int) -> EpisodeOutco
             },
         )
         if demo.video_frames is not None:
-            write_mp4(config.out / "videos" / task / f"{index:06d}.mp4", demo.video_frames,
-                      fps=config.sim.record_rate_hz)
+            write_mp4(
+                config.out / "videos" / task / f"{index:06d}.mp4",
+                demo.video_frames,
+                fps=config.sim.record_rate_hz,
+            )
         return EpisodeOutcome(task, index, seed, attempt + 1, len(demo.keyframe_actions))
     return EpisodeOutcome(task, index, None, ATTEMPTS_PER_EPISODE, 0, last_failure)
 

@@ -27,6 +27,11 @@ def build_scene_spec() -> mujoco.MjSpec:
     """A fresh MjSpec with the robot, the table, lights and the four cameras."""
     spec = mujoco.MjSpec.from_file(str(robot_description_path()))
     spec.option.timestep = PHYSICS_TIMESTEP
+    # Explicit Euler, not implicitfast: with implicit servo damping, MuJoCo computes contact
+    # forces against a mass matrix without the damping term (google-deepmind/mujoco#3443), and
+    # held objects creep out of the fingers while the arm moves. At a 1 ms step the stiff
+    # servos stay stable under Euler.
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.visual.quality.shadowsize = 0  # no shadow maps: they dominate software rendering
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]

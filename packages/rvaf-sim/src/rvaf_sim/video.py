@@ -19,7 +19,13 @@ def write_mp4(path: Path, frames: Sequence[np.ndarray], fps: float) -> Path:
     # Even sizes for yuv420p, which every player decodes.
     stack = np.stack(frames)
     height, width = stack.shape[1] // 2 * 2, stack.shape[2] // 2 * 2
-    iio.imwrite(temporary, stack[:, :height, :width], extension=".mp4", fps=fps,
-                codec="libx264", macro_block_size=2)
+    iio.imwrite(
+        temporary,
+        stack[:, :height, :width],
+        extension=".mp4",
+        fps=fps,
+        codec="libx264",
+        macro_block_size=2,
+    )
     os.replace(temporary, path)
     return path

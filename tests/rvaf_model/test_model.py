@@ -1,0 +1,144 @@
+"""Shapes and a backward pass for every ablation switch; targets; checkpoint round trip."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, quat_to_matrix
+from rvaf_model.batch import Batch
+from rvaf_model.checkpoint import CheckpointError, load_config, load_weights, save_checkpoint
+from rvaf_model.config import RVAFConfig, paper, preset, quickstart, tiny
+from rvaf_model.heatmap_point import cube_grid, heatmap_scores
+from rvaf_model.model import RVAFModel
+from rvaf_model.renderer import VirtualViewRenderer
+from rvaf_model.targets import bins_to_quaternion, gaussian_heatmaps, quaternion_to_bins
+
+TEXT_DIM = 24
+
+
+def _batch(config: RVAFConfig, b: int = 2, n: int = 500, seed: int = 0) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        points=torch.rand(b, n, 3, generator=g) * 1.6 - 0.8,
+        colours=torch.rand(b, n, 3, generator=g),
+        valid=torch.ones(b, n, dtype=torch.bool),
+        text=torch.randn(b, 5, TEXT_DIM, generator=g),
+        text_mask=torch.tensor([[True] * 5, [True, True, True, False, False]][:b]),
+        proprio=torch.rand(b, 2, generator=g),
+        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
+        rotation_bins=torch.randint(0, config.rotation_bins, (b, 3), generator=g),
+        gripper_open=torch.tensor([0, 1][:b]),
+        ignore_collisions=torch.tensor([1, 0][:b]),
+    )
+
+
+ABLATIONS = {
+    "full": {},
+    "amp_no_cmrr": {"attention": "amp_no_cmrr"},
+    "standard": {"attention": "standard"},
+    "no_intra_inter": {"intra_then_inter": False},
+    "no_coarse_to_fine": {"coarse_to_fine": False},
+    "zoom_2": {"zoom": 2.0},
+    "two_views": {"views": ("top", "front")},
+    "five_views": {"views": ("top", "front", "right", "left", "back")},
+    "deeper_wider": {"intra_depth": 2, "inter_depth": 2, "width": 64, "heads": 2},
+}
+
+
+@pytest.mark.parametrize("name", sorted(ABLATIONS))
+def test_every_ablation_runs_forward_backward_and_predict(name: str) -> None:
+    config = dataclasses.replace(tiny(), **ABLATIONS[name])
+    torch.manual_seed(0)
+    model = RVAFModel(config, TEXT_DIM)
+    batch = _batch(config)
+    loss, metrics = model(batch)
+    assert loss.ndim == 0
+    assert torch.isfinite(loss)
+    loss.backward()
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    assert all(p.grad is not None for p in trainable), "a parameter got no gradient"
+    assert ("translation_2" in metrics) == config.coarse_to_fine
+    assert (metrics["cmrr"] > 0) == (config.attention == "amp")
+    model.eval()
+    prediction = model.predict(batch)
+    assert prediction.position.shape == (2, 3)
+    assert prediction.rotation_bins.shape == (2, 3)
+    assert len(prediction.heatmaps) == (2 if config.coarse_to_fine else 1)
+    v, s = len(config.views), config.image_size
+    assert prediction.heatmaps[0].shape == (2, v, s, s)
+
+
+def test_presets_validate_and_bad_values_are_named() -> None:
+    assert paper().image_size == 224
+    assert quickstart().image_size == 64
+    assert preset("tiny") == tiny()
+    with pytest.raises(ValueError, match="image_size"):
+        dataclasses.replace(tiny(), image_size=30)
+    with pytest.raises(ValueError, match="views"):
+        dataclasses.replace(tiny(), views=("top",))
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("huge")
+
+
+@pytest.mark.parametrize("angles", [(np.pi, 0.0, 0.3), (0.2, -0.4, 1.0), (-np.pi + 1e-4, 0, 0)])
+def test_rotation_bins_round_trip_to_within_half_a_bin(angles) -> None:
+    q = matrix_to_quat(euler_xyz_to_matrix(np.array(angles)))
+    back = bins_to_quaternion(quaternion_to_bins(q, 72), 72)
+    relative = quat_to_matrix(q).T @ quat_to_matrix(back)
+    angle = np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1, 1)))
+    assert angle <= 2.5 * np.sqrt(3) + 1e-6
+
+
+def test_both_sides_of_the_wrap_get_one_bin() -> None:
+    just_below = matrix_to_quat(euler_xyz_to_matrix([np.pi - 0.01, 0, 0]))
+    just_above = matrix_to_quat(euler_xyz_to_matrix([-np.pi + 0.01, 0, 0]))
+    assert quaternion_to_bins(just_below, 72)[0] == quaternion_to_bins(just_above, 72)[0] == 0
+
+
+def test_heatmap_to_point_recovers_a_point_within_one_grid_cell() -> None:
+    renderer = VirtualViewRenderer(32, ("top", "front", "right"))
+    resolution = 16
+    grid = cube_grid(resolution)
+    point = torch.tensor([[0.31, -0.42, 0.1]])
+    pixels = renderer.project(point[:, None])[:, :, 0]  # (1, v, 2)
+    logits = torch.log(gaussian_heatmaps(pixels, 32, 1.5) + 1e-9)
+    scores = heatmap_scores(logits, renderer.project(grid[None]), 32)
+    best = grid[scores.argmax(dim=1)]
+    assert torch.all(torch.abs(best - point) <= 2.0 / resolution)
+
+
+def test_gaussian_targets_are_normalised_and_centred() -> None:
+    target = gaussian_heatmaps(torch.tensor([[[10.0, 5.0]]]), 32, 1.5)
+    assert target.sum().item() == pytest.approx(1.0, rel=1e-6)
+    row, col = divmod(int(target.flatten().argmax()), 32)
+    assert (col, row) == (10, 5)
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path: Path) -> None:
+    config = tiny()
+    torch.manual_seed(0)
+    model = RVAFModel(config, TEXT_DIM).eval()
+    batch = _batch(config)
+    save_checkpoint(tmp_path / "ckpt", config, model)
+    assert load_config(tmp_path / "ckpt") == config
+    restored = RVAFModel(config, TEXT_DIM).eval()
+    load_weights(tmp_path / "ckpt", restored)
+    a, b = model.predict(batch), restored.predict(batch)
+    torch.testing.assert_close(a.heatmaps[-1], b.heatmaps[-1])
+    torch.testing.assert_close(a.position, b.position)
+
+
+def test_a_broken_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    config = tiny()
+    model = RVAFModel(config, TEXT_DIM)
+    save_checkpoint(tmp_path / "ckpt", config, model)
+    (tmp_path / "ckpt" / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_weights(tmp_path / "ckpt", model)
+    with pytest.raises(CheckpointError, match="not a checkpoint"):
+        load_config(tmp_path / "nothing")

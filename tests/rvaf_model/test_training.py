@@ -1,0 +1,162 @@
+"""Training: the loss falls and the model fits a tiny dataset; resume is exact; DDP on two CPU
+processes matches one process on the same global batch."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from rvaf_core.dataset import Dataset, DatasetError
+from rvaf_model.config import RVAFConfig, tiny
+from rvaf_model.policy import RVAFPolicy
+from rvaf_model.training import TrainOptions, train
+
+NO_AUGMENTATION = {"translation_noise": 0.0, "yaw_noise_degrees": 0.0}
+
+
+def _fit_config() -> RVAFConfig:
+    return dataclasses.replace(
+        tiny(),
+        grid_resolution=32,
+        learning_rate=2e-3,
+        warmup_steps=10,
+        batch_size=4,
+        **NO_AUGMENTATION,
+    )
+
+
+@pytest.mark.slow
+def test_overfits_a_tiny_dataset(tmp_path: Path, synthetic_dataset: Path) -> None:
+    config = _fit_config()
+    result = train(
+        config,
+        TrainOptions(
+            data=synthetic_dataset, out=tmp_path, steps=250, save_every=250, progress=False
+        ),
+    )
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()[1:]
+    losses = [float(r.split(",")[1 + sorted(result.final_metrics).index("loss")]) for r in rows]
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+    assert (tmp_path / "loss_curve.png").stat().st_size > 1000
+
+    policy = RVAFPolicy.from_checkpoint(tmp_path / "checkpoint")
+    dataset = Dataset(synthetic_dataset)
+    errors = []
+    for task, index in dataset.episodes():
+        episode = dataset.load_episode(task, index)
+        for observation, action in episode.samples():
+            policy.reset()
+            predicted = policy.predict(observation, episode.instruction)
+            errors.append(np.linalg.norm(predicted.position - action.position))
+            assert predicted.gripper_open == action.gripper_open
+    assert max(errors) < 0.02, f"position errors (m): {np.round(errors, 4)}"
+
+
+def test_an_empty_dataset_is_refused_before_training(tmp_path: Path) -> None:
+    from rvaf_core.dataset import DatasetWriter
+
+    DatasetWriter(
+        tmp_path / "empty",
+        creator="t",
+        cameras=["a"],
+        image_size=(8, 8),
+        scene_bounds=(0, 0, 0, 1, 1, 1),
+        tasks={"x": 1},
+        config={},
+    )
+    with pytest.raises(DatasetError, match="no complete episode"):
+        train(
+            tiny(),
+            TrainOptions(data=tmp_path / "empty", out=tmp_path / "run", steps=1, progress=False),
+        )
+
+
+def _weights(run: Path) -> dict[str, torch.Tensor]:
+    return load_file(run / "checkpoint" / "model.safetensors")
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(
+    tmp_path: Path, synthetic_dataset: Path
+) -> None:
+    config = dataclasses.replace(tiny(), batch_size=2)
+    train(
+        config,
+        TrainOptions(
+            data=synthetic_dataset, out=tmp_path / "straight", steps=6, save_every=6, progress=False
+        ),
+    )
+    train(
+        config,
+        TrainOptions(
+            data=synthetic_dataset,
+            out=tmp_path / "resumed",
+            steps=6,
+            save_every=100,
+            stop_at=3,
+            progress=False,
+        ),
+    )
+    state = json.loads((tmp_path / "resumed" / "checkpoint" / "training.json").read_text())
+    assert state["step"] == 3
+    train(
+        config,
+        TrainOptions(
+            data=synthetic_dataset, out=tmp_path / "resumed", steps=6, save_every=6, progress=False
+        ),
+    )
+    straight, resumed = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
+    # Equal to float32 rounding: CPU kernels may sum in a different order from run to run.
+    for name in straight:
+        torch.testing.assert_close(resumed[name], straight[name], atol=1e-6, rtol=0, msg=name)
+
+
+DDP_SCRIPT = """
+import dataclasses, sys
+from pathlib import Path
+from rvaf_model.config import tiny
+from rvaf_model.training import TrainOptions, train
+config = dataclasses.replace(tiny(), batch_size=int(sys.argv[3]), stage2_location_noise=0.0,
+                             rotation_jitter_bins=0)
+train(config, TrainOptions(data=Path(sys.argv[1]), out=Path(sys.argv[2]), steps=2,
+                           save_every=2, progress=False))
+"""
+
+
+@pytest.mark.slow
+def test_two_ddp_processes_match_one_process(tmp_path: Path, synthetic_dataset: Path) -> None:
+    script = tmp_path / "run.py"
+    script.write_text(DDP_SCRIPT)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run(
+        [sys.executable, str(script), str(synthetic_dataset), str(tmp_path / "one"), "4"],
+        check=True,
+        env=env,
+        capture_output=True,
+    )
+    torchrun = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+    ]
+    result = subprocess.run(
+        [*torchrun, str(script), str(synthetic_dataset), str(tmp_path / "two"), "2"],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    one, two = _weights(tmp_path / "one"), _weights(tmp_path / "two")
+    for name in one:
+        torch.testing.assert_close(two[name], one[name], atol=1e-5, rtol=1e-4, msg=name)
