@@ -9,6 +9,7 @@ from __future__ import annotations
 import typer
 
 from rvaf_cli import __version__
+from rvaf_cli.commands.model_commands import train_command
 from rvaf_cli.commands.sim_commands import collect_command, tasks_command
 
 app = typer.Typer(
@@ -36,6 +37,7 @@ def _root(
 
 app.command("tasks")(tasks_command)
 app.command("collect")(collect_command)
+app.command("train")(train_command)
 
 
 def main() -> None:

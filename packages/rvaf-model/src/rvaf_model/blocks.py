@@ -36,13 +36,19 @@ class AttentionBlock(nn.Module):
     """Pre-norm residual block: x + Attn(LN x), then x + FF(LN x)."""
 
     def __init__(
-        self, dim: int, heads: int, depth: int, variant: AttentionVariant, dropout: float
+        self,
+        dim: int,
+        heads: int,
+        depth: int,
+        variant: AttentionVariant,
+        dropout: float,
+        ff_multiplier: int = 4,
     ) -> None:
         super().__init__()
         self.norm_attn = nn.LayerNorm(dim)
         self.attn = AmpAttention(dim, heads, depth=depth, variant=variant, dropout=dropout)
         self.norm_ff = nn.LayerNorm(dim)
-        self.ff = GEGLUFeedForward(dim, dropout=dropout)
+        self.ff = GEGLUFeedForward(dim, ff_multiplier, dropout)
 
     def forward(
         self, x: torch.Tensor, key_padding_mask: torch.Tensor | None = None
@@ -62,10 +68,12 @@ class BlockStack(nn.Module):
         first_depth: int,
         variant: AttentionVariant,
         dropout: float = 0.0,
+        ff_multiplier: int = 4,
     ) -> None:
         super().__init__()
         self.blocks = nn.ModuleList(
-            AttentionBlock(dim, heads, first_depth + i, variant, dropout) for i in range(count)
+            AttentionBlock(dim, heads, first_depth + i, variant, dropout, ff_multiplier)
+            for i in range(count)
         )
 
     def forward(

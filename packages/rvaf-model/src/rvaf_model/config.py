@@ -38,6 +38,7 @@ class RVAFConfig:
     intra_then_inter: bool = True  # text joins each view's stage (RVAF); False: RVT-2 order
     coarse_to_fine: bool = True  # second stage re-rendered around the first stage's point
     zoom: float = 4.0  # stage-2 zoom scale (paper: 4 is best of 2–5)
+    ff_multiplier: int = 4  # feed-forward hidden width / d (RVT-2: 4, after a GEGLU of 2·4d)
     dropout: float = 0.0
     rotation_bins: int = 72  # per Euler axis: 5° bins
     heatmap_sigma: float = 1.5  # pixels, Gaussian translation target
@@ -91,6 +92,8 @@ class RVAFConfig:
         for name in ("learning_rate", "heatmap_sigma"):
             if getattr(self, name) <= 0:
                 fail(name, "> 0")
+        if self.ff_multiplier < 1:
+            fail("ff_multiplier", "≥ 1")
         if not 0.0 <= self.dropout < 1.0:
             fail("dropout", "in [0, 1)")
 
@@ -132,11 +135,12 @@ def quickstart() -> RVAFConfig:
         heads=2,
         intra_depth=2,
         inter_depth=2,
+        ff_multiplier=2,
         max_points=20_000,
         text_tokens=16,
         grid_resolution=24,
         batch_size=8,
-        steps=3000,
+        steps=2000,
         learning_rate=3e-3 / 8,
         warmup_steps=200,
     )

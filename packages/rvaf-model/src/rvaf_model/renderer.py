@@ -5,7 +5,7 @@ three axis-aligned orthographic cameras (top, front, right) with PyTorch3D's poi
 This module does the same job with a z-buffer built from one ``scatter_reduce(amin)``: batched,
 on CPU and CUDA, not differentiable (RVT-2 does not back-propagate through it either).
 
-A view is three orthonormal cube axes (``ViewSpec``): ``right`` (image columns grow along it),
+A view is three signed cube axes (``ViewSpec``): ``right`` (image columns grow along it),
 ``down`` (rows grow along it) and ``forward`` (the viewing direction: the point nearest the
 viewer has the smallest p·forward), right-handed like OpenCV's camera (right × down = forward).
 The named views, seen from the robot at −x looking along +x with z up:

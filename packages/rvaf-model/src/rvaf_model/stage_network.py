@@ -26,13 +26,10 @@ class StageNetwork(nn.Module):
         super().__init__()
         self.config = config
         d, views, side = config.width, len(config.views), config.tokens_per_side
-        self.preprocess = nn.Sequential(
-            nn.Conv2d(RENDER_CHANNELS, d // 2, 1),
-            nn.GroupNorm(8 if d >= 64 else 1, d // 2),
-            nn.LeakyReLU(0.02),
-        )
+        # RVT-2 runs a 1×1 convolution at full resolution before patchifying; patchifying the
+        # 10 rendered channels directly is several times cheaper on a CPU and loses little.
         self.patchify = nn.Sequential(
-            nn.Conv2d(d // 2, d, config.patch_size, stride=config.patch_size),
+            nn.Conv2d(RENDER_CHANNELS, d, config.patch_size, stride=config.patch_size),
             nn.GroupNorm(8 if d >= 64 else 1, d),
             nn.LeakyReLU(0.02),
         )
@@ -42,7 +39,13 @@ class StageNetwork(nn.Module):
         # The paper's Linear map after concatenating text and view tokens (modality gap).
         self.fuse = nn.Linear(d, d)
         self.intra = BlockStack(
-            d, config.heads, config.intra_depth, 0, config.attention, config.dropout
+            d,
+            config.heads,
+            config.intra_depth,
+            0,
+            config.attention,
+            config.dropout,
+            config.ff_multiplier,
         )
         self.inter = BlockStack(
             d,
@@ -51,6 +54,7 @@ class StageNetwork(nn.Module):
             config.intra_depth,
             config.attention,
             config.dropout,
+            config.ff_multiplier,
         )
         self.translation_head = ConvexUpsampleHead(d, 1, config.patch_size)
 
@@ -65,7 +69,7 @@ class StageNetwork(nn.Module):
         b, v = images.shape[:2]
         side = self.config.tokens_per_side
         x = rearrange(images, "b v c H W -> (b v) c H W")
-        x = self.patchify(self.preprocess(x))  # (b·v, d, h, w)
+        x = self.patchify(x)  # (b·v, d, h, w)
         tokens = rearrange(x, "(b v) d h w -> b v (h w) d", b=b)
         tokens = tokens + self.position + self.proprio(proprio)[:, None, None, :]
         words = self.text_proj(text)  # (b, t, d)
