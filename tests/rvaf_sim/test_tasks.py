@@ -31,13 +31,14 @@ def test_same_seed_same_scene_and_same_demo(task: str) -> None:
     runs = []
     for _ in range(2):
         with Simulation(task, seed=11) as sim:
-            qpos = sim.data.qpos.copy()
-            actions = [a.to_vector() for a in sim.task.expert(sim)]  # the plan from the reset
-            runs.append((qpos, actions, sim.instruction()))
-    (q1, a1, i1), (q2, a2, i2) = runs
-    np.testing.assert_array_equal(q1, q2)
-    assert i1 == i2
-    np.testing.assert_array_equal(np.array(a1[:1]), np.array(a2[:1]))
+            start = sim.data.qpos.copy()
+            run = run_expert(sim)
+            runs.append((start, sim.data.qpos.copy(), run.instruction, run.success))
+    (start_1, end_1, text_1, ok_1), (start_2, end_2, text_2, ok_2) = runs
+    np.testing.assert_array_equal(start_1, start_2)  # same scene
+    np.testing.assert_array_equal(end_1, end_2)  # same demonstration, to the last bit
+    assert text_1 == text_2
+    assert ok_1 == ok_2
 
 
 @pytest.mark.slow

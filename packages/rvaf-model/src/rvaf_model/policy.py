@@ -51,6 +51,10 @@ class RVAFPolicy:
         load_weights(Path(directory), model)
         return cls(model, encoder, device=device)
 
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Training loss and its parts for a batch with targets (``RVAFModel.forward``)."""
+        return self.model(batch.to(self.device))
+
     def reset(self) -> None:
         self.step = 0
         self._rng = np.random.default_rng(self._seed)
