@@ -1,18 +1,33 @@
-"""Running a policy in simulation on unseen episodes (evaluation seeds), closed loop.
+"""Running a policy in simulation on unseen episodes (evaluation seeds), closed loop, and the
+paper's protocol around it: several runs of N unseen episodes per task, success rate as
+mean ± std over the runs.
 
 Each step renders an observation, asks the policy for the next keyframe action and executes it
-through the same motion stack as the expert, until the task succeeds or the step budget ends.
-A policy that raises, or asks for an unreachable pose, fails that episode with the reason; the
-evaluation carries on.
+through the same motion stack as the expert, until the task succeeds or the step budget ends
+(25 steps, as RLBench). A policy that raises, or an episode that crashes, fails that episode
+with the reason; the evaluation carries on.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import logging
+import statistics
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
 
 from rvaf_core.policy import Policy
 from rvaf_core.seeds import episode_seed
+from rvaf_sim.recording import StreamRecorder
 from rvaf_sim.simulation import SimConfig, Simulation
+from rvaf_sim.video import write_mp4
+
+logger = logging.getLogger(__name__)
+MAX_STEPS = 25  # keyframe steps per episode (RLBench's evaluation budget)
 
 
 @dataclass(frozen=True)
@@ -23,18 +38,30 @@ class EpisodeResult:
     success: bool
     steps: int
     reason: str = ""  # why it failed, when it did
+    run: int = 0
+    video: str | None = None
 
 
 def run_policy_episode(
-    policy: Policy, task: str, seed: int, *, max_steps: int = 10, config: SimConfig | None = None
+    policy: Policy,
+    task: str,
+    seed: int,
+    *,
+    max_steps: int = MAX_STEPS,
+    config: SimConfig | None = None,
+    video_path: Path | None = None,
 ) -> EpisodeResult:
     """One closed-loop episode of ``policy`` on ``task`` laid out from ``seed``."""
     with Simulation(task, seed, config=config) as sim:
+        recorder = None
+        if video_path is not None:
+            recorder = StreamRecorder(round(sim.config.control_rate_hz / sim.config.record_rate_hz))
+            sim.add_tick_listener(recorder)
         policy.reset()
         instruction = sim.instruction()
-        reason = ""
-        steps = 0
-        for steps in range(1, max_steps + 1):
+        reason, success, steps = "", False, 0
+        while steps < max_steps:
+            steps += 1
             try:
                 action = policy.predict(sim.observe(), instruction)
             except Exception as error:  # a crashing policy fails its episode, not the run
@@ -44,12 +71,128 @@ def run_policy_episode(
             if not result.reached:
                 reason = result.reason
             if sim.is_success():
-                return EpisodeResult(task, seed, instruction, True, steps)
-        if not reason:
+                success, reason = True, ""
+                break
+        if not success and not reason:
             reason = f"not done after {steps} steps"
-        return EpisodeResult(task, seed, instruction, False, steps, reason)
+        video = None
+        if recorder is not None and recorder.states and video_path is not None:
+            frames = [
+                sim.observe_state(s.qpos, s.qvel).cameras["front"].rgb for s in recorder.states
+            ]
+            video = str(write_mp4(video_path, frames, fps=sim.config.record_rate_hz))
+    return EpisodeResult(task, seed, instruction, success, steps, reason, video=video)
 
 
 def evaluation_seeds(episodes: int, run: int = 0) -> list[int]:
     """Seeds of ``episodes`` unseen episodes for evaluation run ``run`` (never training seeds)."""
     return [episode_seed("eval", index, offset=run * episodes) for index in range(episodes)]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    tasks: tuple[str, ...]
+    episodes: int = 25  # per task and run (the paper: 25)
+    runs: int = 4  # the paper: 4
+    max_steps: int = MAX_STEPS
+    video: bool = False  # an mp4 per episode
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        if not self.tasks or self.episodes < 1 or self.runs < 1 or self.max_steps < 1:
+            raise ValueError(
+                f"need tasks and episodes, runs, max_steps >= 1; got {self.tasks}, "
+                f"{self.episodes}, {self.runs}, {self.max_steps}"
+            )
+
+
+@dataclass
+class EvalReport:
+    config: EvalConfig
+    episodes: list[EpisodeResult]
+
+    def rates(self, task: str) -> list[float]:
+        """Success rate of ``task`` in each run."""
+        return [
+            float(np.mean([e.success for e in self.episodes if e.task == task and e.run == r]))
+            for r in range(self.config.runs)
+        ]
+
+    def overall_rates(self) -> list[float]:
+        per_run = np.array([self.rates(t) for t in self.config.tasks])  # (tasks, runs)
+        return per_run.mean(axis=0).tolist()
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        rows = {t: _mean_std(self.rates(t)) for t in self.config.tasks}
+        rows["overall"] = _mean_std(self.overall_rates())
+        return rows
+
+    def markdown(self) -> str:
+        lines = [
+            f"Success rate (%), {self.config.episodes} unseen episodes × {self.config.runs} "
+            "runs per task, mean ± std over runs",
+            "",
+            "| task | success % |",
+            "|---|---:|",
+        ]
+        for task, row in self.summary().items():
+            label = f"**{task}**" if task == "overall" else task
+            lines.append(f"| {label} | {row['mean'] * 100:.1f} ± {row['std'] * 100:.1f} |")
+        return "\n".join(lines) + "\n"
+
+    def write(self, out: Path) -> tuple[Path, Path]:
+        out.mkdir(parents=True, exist_ok=True)
+        data = {
+            "config": {**asdict(self.config), "sim": None},
+            "summary": self.summary(),
+            "episodes": [asdict(e) for e in self.episodes],
+        }
+        json_path, md_path = out / "results.json", out / "results.md"
+        _write_atomic(json_path, json.dumps(data, indent=2))
+        _write_atomic(md_path, self.markdown())
+        return json_path, md_path
+
+
+def _mean_std(values: Sequence[float]) -> dict[str, float]:
+    return {
+        "mean": float(np.mean(values)),
+        "std": float(statistics.pstdev(values)) if len(values) > 1 else 0.0,
+    }
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    temporary = path.with_name(f".tmp-{path.name}")
+    temporary.write_text(text)
+    temporary.replace(path)
+
+
+def evaluate(
+    policy: Policy, config: EvalConfig, *, out: Path | None = None, progress: bool = True
+) -> EvalReport:
+    """The paper's protocol for ``policy``; writes results.json/.md (and videos) under ``out``."""
+    jobs = [
+        (run, task, seed)
+        for run in range(config.runs)
+        for task in config.tasks
+        for seed in evaluation_seeds(config.episodes, run)
+    ]
+    results: list[EpisodeResult] = []
+    bar = tqdm(jobs, desc="evaluate", unit="episode", disable=not progress)
+    for run, task, seed in bar:
+        video = None
+        if config.video and out is not None:
+            video = out / "videos" / task / f"run{run}_seed{seed}.mp4"
+        try:
+            result = run_policy_episode(
+                policy, task, seed, max_steps=config.max_steps, config=config.sim, video_path=video
+            )
+        except Exception as error:  # a crash of the simulation fails the episode only
+            logger.exception("episode %s seed %d crashed", task, seed)
+            result = EpisodeResult(task, seed, "", False, 0, f"crashed: {error!r}")
+        results.append(EpisodeResult(**{**asdict(result), "run": run}))
+        done = [r.success for r in results]
+        bar.set_postfix(success=f"{np.mean(done) * 100:.0f}%")
+    report = EvalReport(config, results)
+    if out is not None:
+        report.write(out)
+    return report

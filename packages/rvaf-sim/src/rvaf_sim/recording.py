@@ -36,7 +36,7 @@ class Demonstration:
     video_frames: list[np.ndarray] | None  # front-camera RGB of every recorded frame
 
 
-class _StreamRecorder:
+class StreamRecorder:
     """Keeps every n-th tick of the control loop."""
 
     def __init__(self, every: int) -> None:
@@ -84,7 +84,7 @@ def record_demonstration(
     config = config or SimConfig()
     every = round(config.control_rate_hz / config.record_rate_hz)
     with Simulation(task, seed, config=config) as sim:
-        recorder = _StreamRecorder(every)
+        recorder = StreamRecorder(every)
         recorder.states.append(_initial_state(sim))
         sim.add_tick_listener(recorder)
         run = run_expert(sim)

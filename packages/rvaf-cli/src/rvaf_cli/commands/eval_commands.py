@@ -1,0 +1,81 @@
+"""``rvaf eval`` and ``rvaf quickstart``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from rvaf_cli.commands.sim_commands import split_names
+
+
+def eval_command(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", "-c", help="Checkpoint directory.")],
+    tasks: Annotated[list[str], typer.Option("--tasks", "-t", help="Task names or 'all'.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Where results go.")] = Path("eval"),
+    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 25,
+    runs: Annotated[int, typer.Option("--runs", min=1)] = 4,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 25,
+    video: Annotated[bool, typer.Option("--video", help="An mp4 per episode.")] = False,
+    device: Annotated[str, typer.Option("--device")] = "cpu",
+) -> None:
+    """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
+    from rvaf_model.policy import RVAFPolicy
+    from rvaf_sim.evaluation import EvalConfig, evaluate
+    from rvaf_sim.tasks.registry import UnknownTaskError, get_task, task_names
+
+    names = split_names(tasks)
+    names = task_names() if names == ["all"] else names
+    try:
+        for name in names:
+            get_task(name)
+        config = EvalConfig(
+            tasks=tuple(names), episodes=episodes, runs=runs, max_steps=max_steps, video=video
+        )
+    except (UnknownTaskError, ValueError) as error:
+        raise typer.BadParameter(str(error)) from None
+    policy = RVAFPolicy.from_checkpoint(checkpoint, device=device)
+    report = evaluate(policy, config, out=out)
+    typer.echo(report.markdown())
+    typer.echo(f"results: {out / 'results.md'}, {out / 'results.json'}")
+
+
+def quickstart_command(
+    out: Annotated[Path, typer.Option("--out", "-o")] = Path("runs/quickstart"),
+    tasks: Annotated[list[str] | None, typer.Option("--tasks", "-t")] = None,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Demos per task.")] = 40,
+    preset: Annotated[str, typer.Option("--preset")] = "quickstart",
+    steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
+    eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
+    workers: Annotated[int, typer.Option("--workers", min=1)] = 2,
+    video: Annotated[bool, typer.Option("--video/--no-video")] = True,
+) -> None:
+    """Collect demonstrations, train the quickstart preset, evaluate on unseen episodes."""
+    from rvaf_cli.quickstart import DEFAULT_TASKS, QuickstartConfig, run_quickstart
+
+    config = QuickstartConfig(
+        out=out,
+        tasks=tuple(split_names(tasks)) or DEFAULT_TASKS,
+        episodes=episodes,
+        preset=preset,
+        steps=steps,
+        eval_episodes=eval_episodes,
+        max_steps=max_steps,
+        workers=workers,
+        video=video,
+    )
+    result = run_quickstart(config)
+    typer.echo("")
+    typer.echo(result.markdown)
+    total = sum(result.seconds.values())
+    typer.echo(
+        "time: "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())
+        + f", total {total / 60:.1f} min"
+    )
+    typer.echo(f"checkpoint: {result.checkpoint}")
+    typer.echo(f"loss curve: {result.loss_curve}")
+    typer.echo(f"results:    {result.results_md}, {result.results_json}")
+    typer.echo(f"videos:     {result.videos}")
