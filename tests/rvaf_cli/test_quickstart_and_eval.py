@@ -1,0 +1,125 @@
+"""`rvaf quickstart` end to end in a reduced configuration, then `rvaf eval` on its checkpoint."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport
+
+RVAF = [sys.executable, "-m", "rvaf_cli"]
+
+
+@pytest.fixture(scope="module")
+def quickstart_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    out = tmp_path_factory.mktemp("qs") / "run"
+    result = subprocess.run(
+        [
+            *RVAF,
+            "quickstart",
+            "--out",
+            str(out),
+            "--tasks",
+            "reach_target",
+            "--episodes",
+            "2",
+            "--preset",
+            "tiny",
+            "--steps",
+            "3",
+            "--eval-episodes",
+            "1",
+            "--max-steps",
+            "1",
+            "--workers",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out, result.stdout
+
+
+@pytest.mark.slow
+def test_quickstart_writes_everything_it_announces(quickstart_run: tuple[Path, str]) -> None:
+    out, stdout = quickstart_run
+    assert "| reach_target |" in stdout
+    assert "total" in stdout
+    for path in (
+        "train/checkpoint/model.safetensors",
+        "train/checkpoint/config.json",
+        "train/loss_curve.png",
+        "train/metrics.csv",
+        "eval/results.md",
+        "eval/results.json",
+        "data/dataset.json",
+    ):
+        assert (out / path).is_file(), path
+    assert list((out / "eval" / "videos" / "reach_target").glob("*.mp4"))
+    results = json.loads((out / "eval" / "results.json").read_text())
+    assert set(results["summary"]) == {"reach_target", "overall"}
+    seeds = [e["seed"] for e in results["episodes"]]
+    assert all(seed >= 1_000_000 for seed in seeds)  # evaluation seeds, never training ones
+
+
+@pytest.mark.slow
+def test_eval_command_prints_the_table(quickstart_run: tuple[Path, str], tmp_path: Path) -> None:
+    out, _ = quickstart_run
+    result = subprocess.run(
+        [
+            *RVAF,
+            "eval",
+            "--checkpoint",
+            str(out / "train" / "checkpoint"),
+            "--tasks",
+            "reach_target",
+            "--episodes",
+            "2",
+            "--runs",
+            "2",
+            "--max-steps",
+            "1",
+            "--out",
+            str(tmp_path / "eval"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "| **overall** |" in result.stdout
+    episodes = json.loads((tmp_path / "eval" / "results.json").read_text())["episodes"]
+    assert len(episodes) == 4
+    assert {e["run"] for e in episodes} == {0, 1}
+
+
+def test_report_means_and_stds_over_runs() -> None:
+    config = EvalConfig(tasks=("a", "b"), episodes=2, runs=2)
+
+    def result(task: str, run: int, success: bool) -> EpisodeResult:
+        return EpisodeResult(task, 1_000_000, "", success, 1, run=run)
+
+    report = EvalReport(
+        config,
+        [
+            result("a", 0, True),
+            result("a", 0, True),
+            result("a", 1, True),
+            result("a", 1, False),
+            result("b", 0, False),
+            result("b", 0, False),
+            result("b", 1, True),
+            result("b", 1, False),
+        ],
+    )
+    summary = report.summary()
+    assert summary["a"] == {"mean": 0.75, "std": 0.25}
+    assert summary["b"] == {"mean": 0.25, "std": 0.25}
+    assert summary["overall"] == {"mean": 0.5, "std": 0.0}  # runs: (1 + 0)/2 and (0.5 + 0.5)/2
+    assert "| **overall** | 50.0 ± 0.0 |" in report.markdown()
