@@ -9,7 +9,7 @@ from __future__ import annotations
 import typer
 
 from rvaf_cli import __version__
-from rvaf_cli.commands.eval_commands import eval_command, quickstart_command
+from rvaf_cli.commands.eval_commands import ablate_command, eval_command, quickstart_command
 from rvaf_cli.commands.model_commands import train_command
 from rvaf_cli.commands.sim_commands import collect_command, tasks_command
 
@@ -41,6 +41,7 @@ app.command("collect")(collect_command)
 app.command("train")(train_command)
 app.command("eval")(eval_command)
 app.command("quickstart")(quickstart_command)
+app.command("ablate")(ablate_command)
 
 
 def main() -> None:

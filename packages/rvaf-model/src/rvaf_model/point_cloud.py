@@ -122,3 +122,22 @@ def pad_point_clouds(
         colours[i, : p.shape[0]] = c
         valid[i, : p.shape[0]] = True
     return points, colours, valid
+
+
+def fuse_segmentation(observation: Observation, scene_bounds: object) -> np.ndarray:
+    """(N,) int32 segmentation ids of the points ``fuse_observation`` returns, in its order
+    (−1 where a camera has no segmentation)."""
+    bounds = check_bounds(scene_bounds)
+    all_points, all_ids = [], []
+    for frame in observation.cameras.values():
+        points, valid = backproject(frame.depth, frame.camera)
+        ids = (
+            frame.segmentation
+            if frame.segmentation is not None
+            else np.full(valid.shape, -1, dtype=np.int32)
+        )
+        all_points.append(points[valid])
+        all_ids.append(ids[valid])
+    points = np.concatenate(all_points, axis=0)
+    inside = np.all((points >= bounds[:3]) & (points <= bounds[3:]), axis=-1)
+    return np.concatenate(all_ids, axis=0)[inside].astype(np.int32)

@@ -79,3 +79,35 @@ def quickstart_command(
     typer.echo(f"loss curve: {result.loss_curve}")
     typer.echo(f"results:    {result.results_md}, {result.results_json}")
     typer.echo(f"videos:     {result.videos}")
+
+
+def ablate_command(
+    out: Annotated[Path, typer.Option("--out", "-o")] = Path("runs/ablation"),
+    tasks: Annotated[list[str] | None, typer.Option("--tasks", "-t")] = None,
+    episodes: Annotated[int, typer.Option("--episodes", min=1)] = 40,
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Training seeds per row.")] = 3,
+    preset: Annotated[str, typer.Option("--preset")] = "quickstart",
+    steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
+    eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
+    attention_episodes: Annotated[int, typer.Option("--attention-episodes", min=1)] = 3,
+) -> None:
+    """Table II rows 1–3 (amp, amp_no_cmrr, standard) at the same budget; writes
+    ablation.md/.json/.png under --out."""
+    from rvaf_cli.ablation import AblationConfig, ablation_markdown, run_ablation
+    from rvaf_cli.quickstart import DEFAULT_TASKS
+
+    config = AblationConfig(
+        out=out,
+        tasks=tuple(split_names(tasks)) or DEFAULT_TASKS,
+        episodes=episodes,
+        seeds=tuple(range(seeds)),
+        preset=preset,
+        steps=steps,
+        eval_episodes=eval_episodes,
+        max_steps=max_steps,
+        attention_episodes=attention_episodes,
+    )
+    rows = run_ablation(config)
+    typer.echo(ablation_markdown(config, rows))
+    typer.echo(f"written: {out / 'ablation.md'}, {out / 'ablation.json'}, {out / 'ablation.png'}")

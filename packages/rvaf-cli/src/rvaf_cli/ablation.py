@@ -1,0 +1,159 @@
+"""The paper's Table II rows 1–3 at this project's scale: AmpAttention, AmpAttention without
+the CMRR loss, and standard attention, each trained with several seeds at the same budget on
+the same demonstrations and evaluated on the same unseen episodes; success rate (mean ± std over
+training seeds), attention focus (TRR, TIR, their ratio) and training time per row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rvaf_cli.quickstart import DEFAULT_TASKS
+
+VARIANTS = ("amp", "amp_no_cmrr", "standard")
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    out: Path = Path("runs/ablation")
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    episodes: int = 40  # demonstrations per task, shared by every row
+    variants: tuple[str, ...] = VARIANTS
+    seeds: tuple[int, ...] = (0, 1, 2)  # training seeds per row
+    preset: str = "quickstart"
+    steps: int | None = None
+    eval_episodes: int = 10  # unseen episodes per task (the same for every row)
+    max_steps: int = 10
+    attention_episodes: int = 3  # unseen episodes per task for TRR/TIR
+    workers: int = 2
+    progress: bool = True
+
+
+def run_ablation(config: AblationConfig) -> list[dict]:
+    from rvaf_cli.attention_focus import attention_focus
+    from rvaf_model.config import preset
+    from rvaf_model.policy import RVAFPolicy
+    from rvaf_model.training import TrainOptions, train
+    from rvaf_sim.collect import CollectConfig, collect
+    from rvaf_sim.evaluation import EvalConfig, evaluate, evaluation_seeds
+
+    data = config.out / "data"
+    collect(
+        CollectConfig(
+            tasks=config.tasks, episodes=config.episodes, out=data, workers=config.workers
+        ),
+        progress=config.progress,
+    )
+    rows = []
+    for variant in config.variants:
+        per_seed = []
+        for seed in config.seeds:
+            run = config.out / variant / f"seed{seed}"
+            model_config = dataclasses.replace(preset(config.preset), attention=variant)
+            start = time.perf_counter()
+            train(
+                model_config,
+                TrainOptions(
+                    data=data, out=run, steps=config.steps, seed=seed, progress=config.progress
+                ),
+            )
+            train_seconds = time.perf_counter() - start
+            policy = RVAFPolicy.from_checkpoint(run / "checkpoint")
+            report = evaluate(
+                policy,
+                EvalConfig(
+                    tasks=config.tasks,
+                    episodes=config.eval_episodes,
+                    runs=1,
+                    max_steps=config.max_steps,
+                ),
+                out=run / "eval",
+                progress=config.progress,
+            )
+            focus = attention_focus(
+                policy,
+                config.tasks,
+                evaluation_seeds(config.attention_episodes),
+                figure_dir=run / "attention",
+            )
+            per_seed.append(
+                {
+                    "seed": seed,
+                    "success": report.summary()["overall"]["mean"],
+                    "per_task": {t: report.summary()[t]["mean"] for t in config.tasks},
+                    "trr": focus.trr,
+                    "tir": focus.tir,
+                    "ratio": focus.ratio,
+                    "train_seconds": train_seconds,
+                }
+            )
+        success = [s["success"] for s in per_seed]
+        rows.append(
+            {
+                "variant": variant,
+                "success_mean": float(np.mean(success)),
+                "success_std": float(np.std(success)),
+                "trr": float(np.mean([s["trr"] for s in per_seed])),
+                "tir": float(np.mean([s["tir"] for s in per_seed])),
+                "ratio": float(np.mean([s["ratio"] for s in per_seed])),
+                "train_seconds": float(np.mean([s["train_seconds"] for s in per_seed])),
+                "seeds": per_seed,
+            }
+        )
+    write_ablation(config, rows)
+    return rows
+
+
+def ablation_markdown(config: AblationConfig, rows: list[dict]) -> str:
+    lines = [
+        f"Tasks {', '.join(config.tasks)}; {config.episodes} demos per task; preset "
+        f"{config.preset}; training seeds {list(config.seeds)}; {config.eval_episodes} unseen "
+        "episodes per task.",
+        "",
+        "| attention | success % (mean ± std over seeds) | TRR | TIR | TRR/TIR | train time s |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['variant']} | {row['success_mean'] * 100:.1f} ± "
+            f"{row['success_std'] * 100:.1f} | {row['trr']:.3f} | {row['tir']:.3f} | "
+            f"{row['ratio']:.2f} | {row['train_seconds']:.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_ablation(config: AblationConfig, rows: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    config.out.mkdir(parents=True, exist_ok=True)
+    (config.out / "ablation.json").write_text(json.dumps(rows, indent=2))
+    (config.out / "ablation.md").write_text(ablation_markdown(config, rows))
+    figure = Figure(figsize=(8, 3.5))
+    left, right = figure.subplots(1, 2)
+    names = [r["variant"] for r in rows]
+    left.bar(
+        names,
+        [r["success_mean"] * 100 for r in rows],
+        yerr=[r["success_std"] * 100 for r in rows],
+        capsize=4,
+        color="#4477aa",
+    )
+    left.set_ylabel("success % (unseen episodes)")
+    width = 0.38
+    x = np.arange(len(rows))
+    right.bar(x - width / 2, [r["trr"] for r in rows], width, label="TRR", color="#228833")
+    right.bar(x + width / 2, [r["tir"] for r in rows], width, label="TIR", color="#cc6677")
+    right.set_xticks(x, names)
+    right.set_ylabel("share of attention")
+    right.legend()
+    figure.tight_layout()
+    figure.savefig(config.out / "ablation.png", dpi=100)
