@@ -123,3 +123,46 @@ def test_report_means_and_stds_over_runs() -> None:
     assert summary["b"] == {"mean": 0.25, "std": 0.25}
     assert summary["overall"] == {"mean": 0.5, "std": 0.0}  # runs: (1 + 0)/2 and (0.5 + 0.5)/2
     assert "| **overall** | 50.0 ± 0.0 |" in report.markdown()
+
+
+@pytest.mark.slow
+def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
+    out = tmp_path / "ablation"
+    result = subprocess.run(
+        [
+            *RVAF,
+            "ablate",
+            "--out",
+            str(out),
+            "--tasks",
+            "pick_and_lift",
+            "--episodes",
+            "2",
+            "--seeds",
+            "1",
+            "--preset",
+            "tiny",
+            "--steps",
+            "2",
+            "--eval-episodes",
+            "1",
+            "--max-steps",
+            "1",
+            "--attention-episodes",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = json.loads((out / "ablation.json").read_text())
+    assert [r["variant"] for r in rows] == ["amp", "amp_no_cmrr", "standard"]
+    for row in rows:
+        assert 0.0 <= row["trr"] <= 1.0
+        assert 0.0 <= row["tir"] <= 1.0
+        assert row["trr"] + row["tir"] <= 1.0 + 1e-6
+        assert row["train_seconds"] > 0
+    assert (out / "ablation.png").stat().st_size > 1000
+    assert list((out / "amp" / "seed0" / "attention").glob("*.png"))
+    assert "| amp_no_cmrr |" in result.stdout

@@ -90,3 +90,13 @@ def test_task_metadata(task: str) -> None:
         assert sim.instruction()
         for body in sim.task.relevant_bodies():
             sim.body_id(body)  # every named relevant body exists
+
+
+def test_gripper_closed_on_nothing_still_observes() -> None:
+    """Closing the empty gripper must not produce an invalid (negative) opening."""
+    with Simulation("reach_target", seed=0) as sim:
+        pose = sim.tool_pose()
+        sim.execute(top_down_action(pose[:3, 3], gripper_open=False, ignore_collisions=True))
+        sim.hold(0.5)
+        assert sim.gripper_opening() >= 0.0
+        sim.observe()  # validates the opening

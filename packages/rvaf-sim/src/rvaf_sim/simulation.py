@@ -167,8 +167,9 @@ class Simulation:
         return self.data.qvel[self._arm_qvel].copy()
 
     def gripper_opening(self) -> float:
-        """Distance between the finger pads, metres."""
-        return float(self.data.ten_length[self._gripper_tendon])
+        """Distance between the finger pads, metres (≥ 0: closed on nothing, the soft contact
+        between the pads lets the slides overlap by a few millimetres, which no sensor reports)."""
+        return max(0.0, float(self.data.ten_length[self._gripper_tendon]))
 
     def tool_pose(self) -> np.ndarray:
         """4×4 pose of the tool frame in the base frame."""
