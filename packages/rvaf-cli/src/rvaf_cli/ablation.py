@@ -46,7 +46,11 @@ def run_ablation(config: AblationConfig) -> list[dict]:
     data = config.out / "data"
     collect(
         CollectConfig(
-            tasks=config.tasks, episodes=config.episodes, out=data, workers=config.workers
+            tasks=config.tasks,
+            episodes=config.episodes,
+            out=data,
+            workers=config.workers,
+            isolate=True,  # no GL context in this process before torch loads (see collect)
         ),
         progress=config.progress,
     )

@@ -54,7 +54,11 @@ def run_quickstart(config: QuickstartConfig) -> QuickstartResult:
     start = time.perf_counter()
     report = collect(
         CollectConfig(
-            tasks=config.tasks, episodes=config.episodes, out=data, workers=config.workers
+            tasks=config.tasks,
+            episodes=config.episodes,
+            out=data,
+            workers=config.workers,
+            isolate=True,  # no GL context in this process before torch loads (see collect)
         ),
         progress=config.progress,
     )

@@ -42,6 +42,10 @@ class CollectConfig:
     workers: int = 1  # processes recording in parallel
     video: bool = False  # also write videos/<task>/<index>.mp4 of the front camera
     seed_offset: int = 0  # shifts every episode's seed block (--seed)
+    # Record in worker processes even with one worker, so that this process never opens a GL
+    # context. Callers that go on to import PyTorch's compiler stack need it: Triton's LLVM
+    # loaded after Mesa's (software EGL) crashes the process.
+    isolate: bool = False
     sim: SimConfig = field(default_factory=SimConfig)
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
 
@@ -174,7 +178,7 @@ def collect(config: CollectConfig, *, progress: bool = True) -> CollectReport:
 
 
 def _run(config: CollectConfig, todo: Sequence[tuple[str, int]]) -> Iterator[EpisodeOutcome]:
-    if config.workers == 1 or len(todo) <= 1:
+    if (config.workers == 1 and not config.isolate) or not todo:
         for task, index in todo:
             yield record_episode(config, task, index)
         return
