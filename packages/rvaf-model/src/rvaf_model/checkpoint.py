@@ -15,7 +15,6 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
@@ -136,21 +135,6 @@ def load_training_state(directory: Path) -> dict[str, Any]:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def rng_state() -> dict[str, Any]:
-    """Torch (CPU) and numpy global RNG states as JSON-able lists."""
-    return {"torch": torch.get_rng_state().tolist(), "numpy_seed_sequence": None}
-
-
 def set_rng_state(state: dict[str, Any]) -> None:
     if "torch" in state:
         torch.set_rng_state(torch.tensor(state["torch"], dtype=torch.uint8))
-
-
-def generator_state(rng: np.random.Generator) -> dict[str, Any]:
-    return rng.bit_generator.state
-
-
-def generator_from_state(state: dict[str, Any]) -> np.random.Generator:
-    bit_generator = getattr(np.random, state["bit_generator"])()
-    bit_generator.state = state
-    return np.random.Generator(bit_generator)
