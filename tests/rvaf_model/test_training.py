@@ -160,3 +160,14 @@ def test_two_ddp_processes_match_one_process(tmp_path: Path, synthetic_dataset: 
     one, two = _weights(tmp_path / "one"), _weights(tmp_path / "two")
     for name in one:
         torch.testing.assert_close(two[name], one[name], atol=1e-5, rtol=1e-4, msg=name)
+
+
+def test_global_batches_balance_tasks_and_depend_on_seed_and_step_only() -> None:
+    from rvaf_model.training import global_batch_indices
+
+    tasks = ["many"] * 90 + ["few"] * 10
+    first = global_batch_indices(0, 5, tasks, 400)
+    np.testing.assert_array_equal(first, global_batch_indices(0, 5, tasks, 400))
+    assert not np.array_equal(first, global_batch_indices(0, 6, tasks, 400))
+    share_few = np.mean([tasks[i] == "few" for i in first])
+    assert 0.4 < share_few < 0.6  # tasks drawn uniformly, not samples

@@ -87,10 +87,17 @@ def _device(choice: str, rank: int) -> torch.device:
     return torch.device(choice)
 
 
-def global_batch_indices(seed: int, step: int, samples: int, size: int) -> np.ndarray:
-    """The dataset indices of the global batch of ``step``."""
+def global_batch_indices(seed: int, step: int, tasks: list[str], size: int) -> np.ndarray:
+    """The sample indices of the global batch of ``step``: a task drawn uniformly for every
+    slot, then one of that task's samples, so a task with one keyframe per demonstration
+    (reach_target) is not drowned by tasks with many."""
     rng = np.random.default_rng([seed, step])
-    return rng.choice(samples, size=size, replace=samples < size)
+    by_task: dict[str, list[int]] = {}
+    for index, task in enumerate(tasks):
+        by_task.setdefault(task, []).append(index)
+    names = sorted(by_task)
+    chosen = rng.integers(len(names), size=size)
+    return np.array([by_task[names[t]][rng.integers(len(by_task[names[t]]))] for t in chosen])
 
 
 def step_batch(
@@ -98,7 +105,7 @@ def step_batch(
 ) -> list[Sample]:
     """This process's slice of the (augmented) global batch of ``step``."""
     size = config.batch_size
-    indices = global_batch_indices(seed, step, len(samples), size * world)
+    indices = global_batch_indices(seed, step, [s.task for s in samples], size * world)
     local = []
     for position in range(rank * size, (rank + 1) * size):
         rng = np.random.default_rng([seed, step, position])
