@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rvaf_cli.quickstart import DEFAULT_TASKS
+from rvaf_cli.quickstart import DEFAULT_TASKS, collect_demonstrations
 
 VARIANTS = ("amp", "amp_no_cmrr", "standard")
 
@@ -40,20 +40,10 @@ def run_ablation(config: AblationConfig) -> list[dict]:
     from rvaf_model.config import preset
     from rvaf_model.policy import RVAFPolicy
     from rvaf_model.training import TrainOptions, train
-    from rvaf_sim.collect import CollectConfig, collect
     from rvaf_sim.evaluation import EvalConfig, evaluate, evaluation_seeds
 
     data = config.out / "data"
-    collect(
-        CollectConfig(
-            tasks=config.tasks,
-            episodes=config.episodes,
-            out=data,
-            workers=config.workers,
-            isolate=True,  # no GL context in this process before torch loads (see collect)
-        ),
-        progress=config.progress,
-    )
+    collect_demonstrations(config.tasks, config.episodes, data, config.workers, config.progress)
     rows = []
     for variant in config.variants:
         per_seed = []

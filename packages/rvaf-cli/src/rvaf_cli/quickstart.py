@@ -6,7 +6,6 @@ one package allowed to depend on both the simulator and the model.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,35 +40,43 @@ class QuickstartResult:
     seconds: dict[str, float]
 
 
+def collect_demonstrations(
+    tasks: tuple[str, ...], episodes: int, out: Path, workers: int, progress: bool
+) -> None:
+    """Record (or complete) the demonstrations into ``out``; any failed demo is an error."""
+    from rvaf_sim.collect import CollectConfig, collect
+
+    report = collect(
+        CollectConfig(
+            tasks=tasks,
+            episodes=episodes,
+            out=out,
+            workers=workers,
+            isolate=True,  # no GL context in this process before torch loads (see collect)
+        ),
+        progress=progress,
+    )
+    if report.failed:
+        raise RuntimeError(f"{len(report.failed)} demonstrations failed: {report.failed[:3]}")
+
+
 def run_quickstart(config: QuickstartConfig) -> QuickstartResult:
     from rvaf_model.config import preset
     from rvaf_model.policy import RVAFPolicy
     from rvaf_model.training import TrainOptions, train
-    from rvaf_sim.collect import CollectConfig, collect
     from rvaf_sim.evaluation import EvalConfig, evaluate
 
     seconds: dict[str, float] = {}
     data, run, evaluation = config.out / "data", config.out / "train", config.out / "eval"
 
     start = time.perf_counter()
-    report = collect(
-        CollectConfig(
-            tasks=config.tasks,
-            episodes=config.episodes,
-            out=data,
-            workers=config.workers,
-            isolate=True,  # no GL context in this process before torch loads (see collect)
-        ),
-        progress=config.progress,
-    )
-    if report.failed:
-        raise RuntimeError(f"{len(report.failed)} demonstrations failed: {report.failed[:3]}")
+    collect_demonstrations(config.tasks, config.episodes, data, config.workers, config.progress)
     seconds["collect"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    model_config = dataclasses.replace(preset(config.preset))
     train(
-        model_config, TrainOptions(data=data, out=run, steps=config.steps, progress=config.progress)
+        preset(config.preset),
+        TrainOptions(data=data, out=run, steps=config.steps, progress=config.progress),
     )
     seconds["train"] = time.perf_counter() - start
 
