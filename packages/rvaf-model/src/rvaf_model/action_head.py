@@ -1,6 +1,11 @@
 """Rotation, gripper and collision heads (RVT-2): features sampled at the target point in every
-view, plus each view's global max-pooled features, feed an MLP; the rotation is predicted per
-Euler axis in bins, x → y|x → z|x,y, each conditioned on the bins before it.
+view, plus each view's global max-pooled features, plus a summary of the instruction (the
+masked mean of its projected tokens), feed an MLP; the rotation is predicted per Euler axis in
+bins, x → y|x → z|x,y, each conditioned on the bins before it.
+
+The instruction summary is this project's addition to RVT-2's head: at the quickstart's scale
+the zoomed stage-2 crops of different tasks can look alike (a sphere in free space, a handle),
+and without it the head gave one task's orientation to another's target.
 
 Axes: b batch, v views, d width, h/w tokens per side, k bins.
 """
@@ -43,7 +48,10 @@ class ActionHead(nn.Module):
         self.bins = bins
         hidden = 2 * width
         self.trunk = nn.Sequential(
-            nn.Linear(2 * views * width, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU()
+            nn.Linear((2 * views + 1) * width, hidden),
+            nn.GELU(),
+            nn.Linear(hidden, hidden),
+            nn.GELU(),
         )
         self.rot_x = nn.Linear(hidden, bins)
         self.rot_y = nn.Linear(hidden + bins, bins)
@@ -55,12 +63,13 @@ class ActionHead(nn.Module):
         self,
         features: torch.Tensor,  # (b, v, d, h, w)
         pixels: torch.Tensor,  # (b, v, 2) where the target point projects
+        instruction: torch.Tensor,  # (b, d) summary of the instruction
         image_size: int,
         condition_bins: torch.Tensor | None = None,  # (b, 3) teacher forcing; None = own argmax
     ) -> ActionLogits:
         local = sample_at_pixels(features, pixels, image_size)  # (b, v, d)
         pooled = features.amax(dim=(-2, -1))  # (b, v, d)
-        hidden = self.trunk(torch.cat([local.flatten(1), pooled.flatten(1)], dim=1))
+        hidden = self.trunk(torch.cat([local.flatten(1), pooled.flatten(1), instruction], dim=1))
         x = self.rot_x(hidden)
         x_bin = condition_bins[:, 0] if condition_bins is not None else x.argmax(-1)
         x_hot = F.one_hot(x_bin, self.bins).to(hidden.dtype)

@@ -127,7 +127,7 @@ def paper() -> RVAFConfig:
 
 
 def quickstart() -> RVAFConfig:
-    """Small enough to learn easy tasks on a 2-core CPU in about 15 minutes."""
+    """Small enough to learn easy tasks on a 2-core CPU in about 17 minutes."""
     return RVAFConfig(
         image_size=64,
         patch_size=8,
@@ -140,7 +140,7 @@ def quickstart() -> RVAFConfig:
         text_tokens=16,
         grid_resolution=24,
         batch_size=8,
-        steps=2000,
+        steps=2500,
         learning_rate=3e-3 / 8,
         warmup_steps=200,
     )

@@ -44,6 +44,7 @@ class RVAFModel(nn.Module):
         self.stages = nn.ModuleList([StageNetwork(config, text_dim)])
         if config.coarse_to_fine:
             self.stages.append(StageNetwork(config, text_dim))
+        self.instruction_summary = nn.Linear(text_dim, config.width)
         self.action_head = ActionHead(config.width, len(config.views), config.rotation_bins)
         self.register_buffer("grid", cube_grid(config.grid_resolution), persistent=False)
 
@@ -59,6 +60,12 @@ class RVAFModel(nn.Module):
         """(b, p, 3) cube points → (b, v, p, 2) pixels in the stage's views."""
         zoom = self.config.zoom if center is not None else 1.0
         return self.renderer.project(points, center=center, zoom=zoom)
+
+    def _instruction(self, batch: Batch) -> torch.Tensor:
+        """(b, d): the masked mean of the instruction's token embeddings, projected."""
+        weights = batch.text_mask.to(batch.text.dtype)[..., None]  # (b, t, 1)
+        mean = (batch.text * weights).sum(1) / weights.sum(1).clamp_min(1.0)
+        return self.instruction_summary(mean)
 
     # ------------------------------------------------------------------ training
 
@@ -82,7 +89,9 @@ class RVAFModel(nn.Module):
             goal = gaussian_heatmaps(pixels, config.image_size, config.heatmap_sigma)
             losses[f"translation_{index + 1}"] = translation_loss(heatmaps, goal)
         condition = self._jittered(batch.rotation_bins)
-        logits = self.action_head(features, pixels, config.image_size, condition)
+        logits = self.action_head(
+            features, pixels, self._instruction(batch), config.image_size, condition
+        )
         losses["rotation"] = rotation_loss(logits.rotation, batch.rotation_bins)
         losses["gripper"] = F.cross_entropy(logits.gripper.float(), batch.gripper_open)
         losses["collision"] = F.cross_entropy(logits.collision.float(), batch.ignore_collisions)
@@ -125,7 +134,9 @@ class RVAFModel(nn.Module):
             pixels = self._project(point[:, None], center)[:, :, 0]
             heatmaps_out.append(torch.softmax(heatmaps.flatten(2), -1).view_as(heatmaps))
             points_out.append(point)
-        logits: ActionLogits = self.action_head(features, pixels, config.image_size, None)
+        logits: ActionLogits = self.action_head(
+            features, pixels, self._instruction(batch), config.image_size, None
+        )
         bins = torch.stack(
             [
                 logits.rotation[:, 0].argmax(-1),
