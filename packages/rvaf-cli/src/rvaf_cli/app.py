@@ -11,6 +11,7 @@ import typer
 from rvaf_cli import __version__
 from rvaf_cli.commands.eval_commands import ablate_command, eval_command, quickstart_command
 from rvaf_cli.commands.model_commands import train_command
+from rvaf_cli.commands.robot_commands import deploy_command, serve_command, sim_robot_command
 from rvaf_cli.commands.sim_commands import collect_command, tasks_command
 
 app = typer.Typer(
@@ -42,6 +43,9 @@ app.command("train")(train_command)
 app.command("eval")(eval_command)
 app.command("quickstart")(quickstart_command)
 app.command("ablate")(ablate_command)
+app.command("sim-robot")(sim_robot_command)
+app.command("deploy")(deploy_command)
+app.command("serve")(serve_command)
 
 
 def main() -> None:

@@ -6,9 +6,16 @@ Contents so far (see ``docs/ARCHITECTURE.md`` for the whole plan):
   shared by the simulator and the kinematics;
 * ``rvaf_robot.kinematics``: Placo forward and inverse kinematics of the tool frame;
 * ``rvaf_robot.trajectory``: ruckig jerk-limited joint trajectories sampled at 200 Hz;
-* ``rvaf_robot.errors``: ``UnreachablePoseError``.
+* ``rvaf_robot.errors``: ``UnreachablePoseError``;
+* ``rvaf_robot.bridge``: the Zenoh bridge (keys, typed messages over the ``rvaf_core.wire``
+  codec, sessions, heartbeats, the camera observer, the policy service);
+* ``rvaf_robot.arm``: the abstract ``Arm``, the ``ArmServer`` node over an ``ArmBackend``, and
+  the ``ZenohArm`` client;
+* ``rvaf_robot.safety``: joint limits, the workspace box, trajectory checks;
+* ``rvaf_robot.deploy``: the policy loop of ``rvaf deploy``;
+* ``rvaf_robot.gripper``: the CAN gripper driver (python-can) and a simulated device.
 
-Still to come: the Zenoh bridge, the CAN gripper driver, safety and calibration.
+Still to come: calibration and recording from the bridge.
 """
 
 __version__ = "0.1.0"
