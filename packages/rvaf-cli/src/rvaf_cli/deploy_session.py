@@ -1,0 +1,158 @@
+"""What ``rvaf deploy`` sets up around ``rvaf_robot.deploy.run_deploy``: the robot (a simulated
+one in a child process, or a real one from its JSON file), the link, the policy, the logging."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rvaf_robot.arm.interface import ArmTimeoutError
+from rvaf_robot.arm.zenoh_arm import ZenohArm
+from rvaf_robot.bridge.observer import CameraObserver, SimStatusWatcher
+from rvaf_robot.bridge.policy_service import RemotePolicy
+from rvaf_robot.bridge.session import free_loopback_endpoint
+from rvaf_robot.deploy import DeployConfig, DeployResult, StepRecord, run_deploy
+from rvaf_robot.kinematics import ArmKinematics
+from rvaf_robot.robot_config import RobotConfig
+
+SIM_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")  # rvaf_sim's rig
+SIM_START_TIMEOUT = 90.0  # s for the child to import MuJoCo, build the scene and publish
+
+
+@dataclass(frozen=True)
+class DeployRequest:
+    robot: str  # "sim" or a robot JSON file
+    checkpoint: Path | None = None
+    policy_endpoint: str | None = None
+    expert: bool = False
+    instruction: str | None = None
+    task: str = "reach_target"
+    seed: int = 1_000_000
+    max_steps: int = 25
+    endpoint: str | None = None
+    device: str = "cpu"
+
+
+@contextmanager
+def _simulated_robot(request: DeployRequest, endpoint: str) -> Iterator[subprocess.Popen]:
+    command = [
+        sys.executable,
+        "-m",
+        "rvaf_cli",
+        "sim-robot",
+        "--task",
+        request.task,
+        "--seed",
+        str(request.seed),
+        "--endpoint",
+        endpoint,
+    ]
+    if request.expert:
+        command.append("--serve-expert")
+    # Its output goes to a file (a pipe nobody reads would fill up and stall it).
+    with tempfile.TemporaryFile("w+") as log:
+        child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, text=True)
+        child.log = log  # type: ignore[attr-defined]
+        try:
+            yield child
+        finally:
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+                try:
+                    child.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+                    child.wait()
+
+
+def _connect(arm: ZenohArm, child: subprocess.Popen | None, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            arm.connect(timeout=2.0)
+            return
+        except ArmTimeoutError:
+            if child is not None and child.poll() is not None:
+                child.log.seek(0)  # type: ignore[attr-defined]
+                output = child.log.read()  # type: ignore[attr-defined]
+                raise RuntimeError(
+                    f"the simulated robot exited with code {child.returncode}:\n{output[-2000:]}"
+                ) from None
+            if time.monotonic() > deadline:
+                raise
+
+
+def _describe(record: StepRecord) -> str:
+    action = record.action
+    pose = np.round(action.position, 3).tolist()
+    quat = np.round(action.quaternion, 3).tolist()
+    gripper = "open" if action.gripper_open else "closed"
+    result = "executed" if record.executed else f"not executed ({record.note})"
+    return (
+        f"step {record.step + 1}: position {pose} m, quaternion {quat}, gripper {gripper} → "
+        f"{result} [{record.seconds:.1f} s]"
+    )
+
+
+def run_deploy_session(request: DeployRequest, echo: Callable[[str], None] = print) -> DeployResult:
+    is_sim = request.robot == "sim"
+    if is_sim:
+        endpoint = request.endpoint or free_loopback_endpoint()
+        # A simulated robot started here talks plain loopback; for TLS start `rvaf sim-robot
+        # --zenoh-config ...` yourself and deploy with a robot file (docs/examples/zenoh-tls).
+        robot = RobotConfig(robot="sim", endpoints=(endpoint,), cameras=SIM_CAMERAS)
+    else:
+        robot = RobotConfig.load(Path(request.robot))
+    extra = (request.policy_endpoint,) if request.policy_endpoint else ()
+    arm = ZenohArm(robot.keys, robot.bridge(extra), node=robot.controller, arm_node=robot.arm_node)
+
+    policy_label = "scripted expert (privileged simulator state, not a learned policy)"
+    policy = None
+    if request.checkpoint is not None:
+        from rvaf_model.policy import RVAFPolicy
+
+        policy = RVAFPolicy.from_checkpoint(request.checkpoint, device=request.device)
+        policy_label = f"RVAF checkpoint {request.checkpoint}"
+    elif request.policy_endpoint is not None:
+        policy_label = f"remote policy server at {request.policy_endpoint}"
+
+    with ExitStack() as stack:
+        child = (
+            stack.enter_context(_simulated_robot(request, robot.endpoints[0])) if is_sim else None
+        )
+        echo(f"connecting to robot {robot.robot!r} …")
+        _connect(arm, child, SIM_START_TIMEOUT if is_sim else 10.0)
+        stack.callback(arm.disconnect)
+        if policy is None:
+            policy = RemotePolicy(arm.session, robot.keys, node=robot.controller)
+        observer = CameraObserver(arm.session, robot.keys, robot.cameras)
+        stack.callback(observer.close)
+        # A simulated robot (started here or not) says on sim/status whether the task is solved
+        # and what it asks for; a real robot publishes nothing there.
+        status = SimStatusWatcher(arm.session, robot.keys)
+        stack.callback(status.close)
+        latest = status.latest(timeout=5.0 if is_sim else 0.5)
+        instruction = request.instruction or (latest.instruction if latest else None)
+        if instruction is None:
+            raise ValueError("--instruction is required: this robot publishes no sim/status")
+        echo(f"policy: {policy_label}")
+        echo(f"instruction: {instruction!r}")
+        return run_deploy(
+            arm,
+            observer,
+            policy,
+            instruction,
+            kinematics=ArmKinematics(),
+            config=DeployConfig(max_steps=request.max_steps, safety=robot.safety()),
+            status=status,
+            on_step=lambda record: echo(_describe(record)),
+        )

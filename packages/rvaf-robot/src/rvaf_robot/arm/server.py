@@ -1,0 +1,336 @@
+"""The arm node: an ``ArmBackend`` served over the bridge, with the safety layer in front.
+
+One control thread runs at the backend's rate (200 Hz by default). Every tick it reads the
+joints, advances the trajectory being executed (interpolating the commanded samples at the
+tick's time), applies the set-point, and publishes ``arm/state`` and ``gripper/state``.
+
+Commands arrive as queries on ``arm/command`` and ``gripper/command`` and are answered with a
+``command_reply``; only the configured controller may command, and only while its heartbeat is
+alive. Every trajectory is checked (``rvaf_robot.safety``) before it runs.
+
+Stopping: an ``estop`` frame (from any node on the bridge) brakes at once and latches until the
+controller sends ``estop_reset``; the watchdog brakes when the controller's heartbeat has been
+silent for ``SafetyConfig.watchdog_timeout`` while the arm moves; ``close`` brakes and leaves the
+arm holding still.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from rvaf_core.wire import Message, WireError
+from rvaf_robot.arm.backend import ArmBackend
+from rvaf_robot.bridge.heartbeat import HeartbeatPublisher, Watchdog
+from rvaf_robot.bridge.inbox import Inbox
+from rvaf_robot.bridge.keys import RobotKeys, check_name
+from rvaf_robot.bridge.messages import (
+    ArmState,
+    CommandReply,
+    EStop,
+    GripperCommand,
+    GripperState,
+    Heartbeat,
+    MessageError,
+    SimpleCommand,
+    TrajectoryCommand,
+)
+from rvaf_robot.kinematics import ArmKinematics
+from rvaf_robot.safety import SafetyConfig, SafetyError, check_trajectory
+from rvaf_robot.trajectory import JointLimits
+
+logger = logging.getLogger(__name__)
+
+SETTLED_POSITION = 2e-3  # rad from the final set-point: a trajectory has arrived
+SETTLED_VELOCITY = 2e-2  # rad/s
+SETTLE_TIMEOUT = 1.0  # s after the last sample after which "moving" ends regardless
+BEAT_QUEUE = 64  # controller heartbeats held between two ticks (the oldest are dropped)
+
+
+def _decode_arm_command(frame: Message) -> TrajectoryCommand | SimpleCommand:
+    if frame.kind == TrajectoryCommand.kind:
+        return TrajectoryCommand.decode(frame)
+    if frame.kind in SimpleCommand.kinds:
+        return SimpleCommand(frame.kind)
+    raise MessageError("wrong_kind", f"{frame.kind!r} is not an arm command")
+
+
+@dataclass
+class _Execution:
+    command: TrajectoryCommand
+    ticks: int = 0  # control ticks executed: the trajectory's clock (never skips a sample)
+
+
+class ArmServer:
+    """Serve ``backend`` as robot ``keys.robot``, obeying only ``controller``."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: RobotKeys,
+        backend: ArmBackend,
+        *,
+        controller: str,
+        kinematics: ArmKinematics | None = None,
+        limits: JointLimits | None = None,
+        safety: SafetyConfig | None = None,
+        node: str = "arm",
+    ) -> None:
+        self.keys = keys
+        self.node = check_name(node, "node name")
+        self.controller = check_name(controller, "controller name")
+        self.backend = backend
+        self.kinematics = kinematics or ArmKinematics()
+        self.limits = limits or self.kinematics.joint_limits()
+        self.safety = safety or SafetyConfig()
+        self.inbox = Inbox()
+        self._session = session
+        self._lock = threading.Lock()
+        self._execution: _Execution | None = None
+        self._last_trajectory = -1
+        self._estopped = False
+        self._fault = ""
+        self._hold: np.ndarray | None = None  # set-point while not executing
+        self._settling = False  # a trajectory's samples are done, the joints still catching up
+        self._settle_ticks = 0
+        self._controller_alive = Watchdog(self.safety.watchdog_timeout)
+        self._stop = threading.Event()
+        self.tick_periods: list[float] = []  # measured seconds between ticks (for benchmarks)
+        self.max_recorded_periods = 100_000
+
+        self._state_pub = session.declare_publisher(keys.arm_state)
+        self._gripper_pub = session.declare_publisher(keys.gripper_state)
+        # Heartbeats are queued by Zenoh and drained by the control loop just before it checks
+        # the watchdog, so that a control thread that was itself held up (a busy machine, the
+        # GIL) does not take beats that did arrive for silence.
+        self._beats = session.declare_subscriber(
+            keys.health(self.controller), zenoh.handlers.RingChannel(BEAT_QUEUE)
+        )
+        self._subscribers = [session.declare_subscriber(keys.estop, self._on_estop), self._beats]
+        self._queryables = [
+            session.declare_queryable(keys.arm_command, self._on_arm_command),
+            session.declare_queryable(keys.gripper_command, self._on_gripper_command),
+        ]
+        self._heartbeat = HeartbeatPublisher(
+            session, keys.health(self.node), self.node, self._counters
+        )
+        self._thread = threading.Thread(target=self._run, name="arm-control", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def estopped(self) -> bool:
+        return self._estopped
+
+    @property
+    def fault(self) -> str:
+        return self._fault
+
+    def _counters(self) -> dict[str, int]:
+        return self.inbox.counters() | {"estopped": int(self._estopped)}
+
+    # ------------------------------------------------------------------ incoming
+
+    def _drain_heartbeats(self) -> None:
+        while (sample := self._beats.try_recv()) is not None:
+            # The key already names the controller; the frame must say so too.
+            received = self.inbox.receive(
+                sample.payload.to_bytes(), Heartbeat.decode, senders={self.controller}
+            )
+            if received is not None:
+                self._controller_alive.feed()
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        received = self.inbox.receive(sample.payload.to_bytes(), EStop.decode)
+        if received is None:
+            return
+        estop, sender = received
+        self._brake(f"e-stop from {sender}: {estop.reason}", latch=True)
+
+    def _reply(self, query: zenoh.Query, accepted: bool, error: Exception | str = "") -> None:
+        text = str(error)
+        kind = type(error).__name__ if isinstance(error, Exception) else ""
+        query.reply(query.key_expr, CommandReply(accepted, text, kind).encode(self.node))
+
+    def _on_arm_command(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            command, _ = self.inbox.check(payload, _decode_arm_command, senders={self.controller})
+        except (WireError, MessageError) as error:
+            self._reply(query, False, error)
+            return
+        try:
+            if isinstance(command, SimpleCommand):
+                self._simple(command.command)
+            else:
+                self._start(command)
+        except SafetyError as error:
+            logger.warning("refused trajectory: %s", error)
+            self._reply(query, False, error)
+            return
+        self._reply(query, True)
+
+    def _on_gripper_command(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            command, _ = self.inbox.check(payload, GripperCommand.decode, senders={self.controller})
+        except (WireError, MessageError) as error:
+            self._reply(query, False, error)
+            return
+        if self._estopped:
+            self._reply(query, False, SafetyError("the arm is e-stopped; reset it first"))
+            return
+        self.backend.set_gripper(command.opening, command.force)
+        self._reply(query, True)
+
+    def _simple(self, command: str) -> None:
+        if command == "arm_stop":
+            self._brake("", latch=False)
+        elif command == "estop_reset":
+            with self._lock:
+                self._estopped = False
+                self._fault = ""
+
+    def _start(self, command: TrajectoryCommand) -> None:
+        if self._estopped:
+            raise SafetyError("the arm is e-stopped; send estop_reset first")
+        self._drain_heartbeats()
+        if self._controller_alive.silence() > self.safety.command_liveness:
+            raise SafetyError(
+                f"no heartbeat from controller {self.controller!r} in the last "
+                f"{self.safety.command_liveness * 1000:.0f} ms; publish one on "
+                f"{self.keys.health(self.controller)} before commanding"
+            )
+        current, _ = self.backend.read()
+        check_trajectory(
+            command.times,
+            command.positions,
+            command.velocities,
+            current,
+            self.limits,
+            self.kinematics,
+            self.safety,
+        )
+        with self._lock:
+            self._execution = _Execution(command)
+            self._settling = True
+            self._settle_ticks = 0
+            self._last_trajectory = command.trajectory_id
+            self._fault = ""
+
+    # ------------------------------------------------------------------ stopping
+
+    def _brake(self, reason: str, *, latch: bool) -> None:
+        with self._lock:
+            was_moving = self._execution is not None
+            self._execution = None
+            if latch:
+                self._estopped = True
+            if reason:
+                self._fault = reason
+            self._settling = False
+            self.backend.brake()
+            self._hold = self.backend.read()[0]
+        if reason:
+            logger.warning("arm stopped (%s)%s", reason, "" if was_moving else " while idle")
+
+    # ------------------------------------------------------------------ control loop
+
+    def _setpoint(self) -> np.ndarray | None:
+        """This tick's set-point. Trajectory time counts ticks, so a late tick delays the motion
+        instead of skipping samples (a jump in the set-point)."""
+        execution = self._execution
+        if execution is None:
+            return self._hold
+        command = execution.command
+        t = execution.ticks / self.backend.control_rate_hz
+        execution.ticks += 1
+        if t >= command.times[-1]:
+            self._execution = None
+            self._hold = command.positions[-1].copy()
+            return self._hold
+        return np.array(
+            [np.interp(t, command.times, command.positions[:, j]) for j in range(self.limits.dof)]
+        )
+
+    def _settled(self, positions: np.ndarray, velocities: np.ndarray) -> bool:
+        assert self._hold is not None
+        return bool(
+            np.max(np.abs(positions - self._hold)) <= SETTLED_POSITION
+            and np.max(np.abs(velocities)) <= SETTLED_VELOCITY
+        )
+
+    def _run(self) -> None:
+        period = 1.0 / self.backend.control_rate_hz
+        next_tick = time.monotonic()
+        last = None
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if last is not None and len(self.tick_periods) < self.max_recorded_periods:
+                self.tick_periods.append(now - last)
+            last = now
+            self._drain_heartbeats()
+            with self._lock:
+                if self._execution is not None and self._controller_alive.expired():
+                    silence = self._controller_alive.silence()
+                    self._execution = None
+                    self._fault = f"watchdog: controller silent for {silence * 1000:.0f} ms"
+                    self._settling = False
+                    self.backend.brake()
+                    self._hold = self.backend.read()[0]
+                    logger.warning("arm stopped (%s)", self._fault)
+                if self._hold is None:
+                    self._hold = self.backend.read()[0]
+                setpoint = self._setpoint()
+                self.backend.apply(setpoint)
+                positions, velocities = self.backend.read()
+                if self._execution is None and self._settling:
+                    self._settle_ticks += 1
+                    # Blocked by contact, a joint may never reach its set-point: give up waiting.
+                    patience = SETTLE_TIMEOUT * self.backend.control_rate_hz
+                    self._settling = (
+                        not self._settled(positions, velocities) and self._settle_ticks < patience
+                    )
+                state = ArmState(
+                    positions,
+                    velocities,
+                    time.time(),
+                    self._execution is not None or self._settling,
+                    self._estopped,
+                    self._fault,
+                    self._last_trajectory,
+                )
+            self._state_pub.put(state.encode(self.node))
+            opening, force, moving, fault = self.backend.read_gripper()
+            gripper = GripperState(opening, force, moving, fault, time.time())
+            self._gripper_pub.put(gripper.encode(self.node))
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < -period:  # fell behind by more than a period: do not try to catch up
+                next_tick = time.monotonic()
+            self._stop.wait(max(0.0, delay))
+
+    def close(self) -> None:
+        """Brake, stop the control loop, and withdraw from the bridge; the arm is left still."""
+        if self._stop.is_set():
+            return
+        self._brake("", latch=False)
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for entity in (*self._queryables, *self._subscribers):
+            entity.undeclare()
+        self._heartbeat.close()
+        self._state_pub.undeclare()
+        self._gripper_pub.undeclare()
+
+    def __enter__(self) -> ArmServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
