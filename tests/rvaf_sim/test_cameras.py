@@ -8,6 +8,7 @@ import pytest
 
 from rvaf_core.cameras import backproject, project
 from rvaf_sim.camera_rig import CAMERA_NAMES
+from rvaf_sim.rendering import MultiCameraRenderer
 from rvaf_sim.simulation import Simulation
 
 BLOCK_HALF = 0.025
@@ -69,6 +70,20 @@ def test_images_have_the_documented_types(scene) -> None:
         assert np.isfinite(frame.depth).all()
         assert frame.segmentation.dtype == np.int32
         assert (frame.depth[frame.segmentation == -1] == 0).all()
+
+
+def test_skipping_segmentation_gives_the_same_images(scene) -> None:
+    """The bridge's cheaper path (no segmentation pass, background from the far plane) must
+    give the same RGB and depth as the full one."""
+    sim, observation = scene
+    rig = sim.config.rig
+    with MultiCameraRenderer(sim.model, rig.cameras, rig.width, rig.height) as renderer:
+        cheap = renderer.render(sim.data, segmentation=False)
+    for name, frame in observation.cameras.items():
+        assert cheap[name].segmentation is None
+        np.testing.assert_array_equal(cheap[name].rgb, frame.rgb)
+        np.testing.assert_array_equal(cheap[name].depth, frame.depth)
+        assert (cheap[name].depth == 0).sum() > 0 or (frame.segmentation >= 0).all()
 
 
 def test_rendering_runs_headless_through_egl() -> None:

@@ -63,10 +63,10 @@ def test_arm_state_and_trajectory_round_trip() -> None:
     [
         CommandReply(False, "nope", "WorkspaceError"),
         GripperCommand(0.04, 20.0),
-        GripperState(0.085, 0.0, False, "", 3.0),
+        GripperState(0.085, 0.0, False, "", 3.0, 0.085),
         EStop("operator"),
         Heartbeat("controller", 4, 2.0, {"accepted": 3}),
-        SimStatus("reach_target", 5, "reach the red target", True, 1.0),
+        SimStatus("reach_target", 5, "reach the red target", True, 1.0, 3),
     ],
 )
 def test_simple_messages_round_trip(message: object) -> None:

@@ -43,21 +43,32 @@ class DeployRequest:
 
 
 @contextmanager
-def _simulated_robot(request: DeployRequest, endpoint: str) -> Iterator[subprocess.Popen]:
+def simulated_robot_process(
+    task: str,
+    seed: int,
+    endpoint: str,
+    *,
+    expert: bool = False,
+    cameras: tuple[str, ...] | None = None,
+) -> Iterator[subprocess.Popen]:
+    """``rvaf sim-robot`` in a child process (its own interpreter: the simulator's threads do not
+    share a GIL with the controller), stopped with SIGINT on exit."""
     command = [
         sys.executable,
         "-m",
         "rvaf_cli",
         "sim-robot",
         "--task",
-        request.task,
+        task,
         "--seed",
-        str(request.seed),
+        str(seed),
         "--endpoint",
         endpoint,
     ]
-    if request.expert:
+    if expert:
         command.append("--serve-expert")
+    if cameras:
+        command += ["--cameras", ",".join(cameras)]
     # Its output goes to a file (a pipe nobody reads would fill up and stall it).
     with tempfile.TemporaryFile("w+") as log:
         child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, text=True)
@@ -74,7 +85,8 @@ def _simulated_robot(request: DeployRequest, endpoint: str) -> Iterator[subproce
                     child.wait()
 
 
-def _connect(arm: ZenohArm, child: subprocess.Popen | None, timeout: float) -> None:
+def connect_to_robot(arm: ZenohArm, child: subprocess.Popen | None, timeout: float) -> None:
+    """Connect, retrying until the robot (a starting child process) publishes its state."""
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -127,10 +139,16 @@ def run_deploy_session(request: DeployRequest, echo: Callable[[str], None] = pri
 
     with ExitStack() as stack:
         child = (
-            stack.enter_context(_simulated_robot(request, robot.endpoints[0])) if is_sim else None
+            stack.enter_context(
+                simulated_robot_process(
+                    request.task, request.seed, robot.endpoints[0], expert=request.expert
+                )
+            )
+            if is_sim
+            else None
         )
         echo(f"connecting to robot {robot.robot!r} …")
-        _connect(arm, child, SIM_START_TIMEOUT if is_sim else 10.0)
+        connect_to_robot(arm, child, SIM_START_TIMEOUT if is_sim else 10.0)
         stack.callback(arm.disconnect)
         if policy is None:
             policy = RemotePolicy(arm.session, robot.keys, node=robot.controller)

@@ -138,3 +138,16 @@ def load_training_state(directory: Path) -> dict[str, Any]:
 def set_rng_state(state: dict[str, Any]) -> None:
     if "torch" in state:
         torch.set_rng_state(torch.tensor(state["torch"], dtype=torch.uint8))
+
+
+def training_cameras(directory: Path) -> tuple[str, ...] | None:
+    """The dataset cameras a checkpoint was trained on (None for checkpoints that predate it)."""
+    path = Path(directory) / TRAINING_JSON
+    if not path.is_file():
+        return None
+    cameras = load_training_state(directory).get("cameras")
+    if cameras is None:
+        return None
+    if not isinstance(cameras, list) or not all(isinstance(c, str) and c for c in cameras):
+        raise CheckpointError(f"{path}: 'cameras' must be a list of camera names, got {cameras!r}")
+    return tuple(cameras)

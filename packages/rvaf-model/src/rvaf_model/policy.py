@@ -6,6 +6,7 @@ turns the prediction into a ``KeyframeAction`` in the robot base frame.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ import torch
 
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_model.batch import Batch
-from rvaf_model.checkpoint import load_config, load_weights
+from rvaf_model.checkpoint import load_config, load_weights, training_cameras
 from rvaf_model.config import RVAFConfig
 from rvaf_model.model import Prediction, RVAFModel
 from rvaf_model.point_cloud import cube_to_base, pad_point_clouds
@@ -30,8 +31,12 @@ class RVAFPolicy:
         *,
         device: torch.device | str = "cpu",
         seed: int = 0,
+        cameras: tuple[str, ...] | None = None,
     ) -> None:
+        """``cameras``: the cameras the model was trained on (used alone at test time); None =
+        whatever cameras an observation has."""
         self.model = model.to(device).eval()
+        self.cameras = cameras
         self.config: RVAFConfig = model.config
         self.text_encoder = text_encoder
         self.device = torch.device(device)
@@ -49,7 +54,8 @@ class RVAFPolicy:
         )
         model = RVAFModel(config, encoder.dim)
         load_weights(Path(directory), model)
-        return cls(model, encoder, device=device)
+        cameras = training_cameras(Path(directory))
+        return cls(model, encoder, device=device, cameras=cameras)
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         """Training loss and its parts for a batch with targets (``RVAFModel.forward``)."""
@@ -60,7 +66,23 @@ class RVAFPolicy:
         self._rng = np.random.default_rng(self._seed)
         self.last_prediction: Prediction | None = None
 
+    def _select_cameras(self, observation: Observation) -> Observation:
+        if self.cameras is None:
+            return observation
+        missing = [name for name in self.cameras if name not in observation.cameras]
+        if missing:
+            raise ValueError(
+                f"the checkpoint was trained on cameras {list(self.cameras)}; the observation "
+                f"has {sorted(observation.cameras)} (missing {missing})"
+            )
+        if set(observation.cameras) == set(self.cameras):
+            return observation
+        return dataclasses.replace(
+            observation, cameras={name: observation.cameras[name] for name in self.cameras}
+        )
+
     def batch_for(self, observation: Observation, instruction: str) -> Batch:
+        observation = self._select_cameras(observation)
         points, colours = observation_cloud(observation, self.config, self._rng)
         cloud_points, cloud_colours, valid = pad_point_clouds([(points, colours)])
         text, text_mask = self.text_encoder.encode([instruction])

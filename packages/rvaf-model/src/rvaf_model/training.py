@@ -23,7 +23,7 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from rvaf_core.dataset import DatasetError
+from rvaf_core.dataset import Dataset, DatasetError
 from rvaf_model.augmentation import augment
 from rvaf_model.checkpoint import (
     load_optimizer,
@@ -136,6 +136,8 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
     )
     if not samples:
         raise DatasetError(f"{options.data}: no training samples")
+    # Stored with the checkpoint: the policy then uses exactly these cameras at test time.
+    cameras = list(Dataset(options.data).cameras)
     text_encoder = make_text_encoder(
         config.text_encoder,
         clip_weights=config.clip_weights,
@@ -192,7 +194,7 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
             bar.set_postfix(loss=f"{metrics['loss']:.3f}")
             last = step + 1 == total_steps or step + 1 == options.stop_at
             if (step + 1) % options.save_every == 0 or last:
-                _save(checkpoint, config, model, optimizer, step + 1, metrics)
+                _save(checkpoint, config, model, optimizer, step + 1, metrics, cameras)
     seconds = time.perf_counter() - began
     done = max(min(total_steps, options.stop_at or total_steps) - start, 0)
     if rank == 0:
@@ -216,6 +218,7 @@ def _save(
     optimizer,
     step: int,
     metrics: dict[str, float],
+    cameras: list[str],
 ) -> None:
     save_checkpoint(
         checkpoint,
@@ -225,6 +228,7 @@ def _save(
         {
             "step": step,
             "metrics": metrics,
+            "cameras": cameras,
             "rng": {"torch": torch.get_rng_state().tolist()},
         },
     )

@@ -44,6 +44,7 @@ class DeployConfig:
     gripper_force: float = 40.0  # N
     frame_timeout: float = 3.0  # s to wait for fresh camera frames
     motion_margin: float = 5.0  # s allowed beyond a trajectory's duration
+    arrival_settle: float = 0.15  # s held still after arriving, before the gripper (as the sim)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:
@@ -106,6 +107,7 @@ def execute_keyframe(
         if len(trajectory.times) >= 2:  # one sample: already there
             trajectory_id = arm.send_trajectory(trajectory)
             arm.wait_until_done(trajectory_id, trajectory.duration + config.motion_margin)
+            time.sleep(config.arrival_settle)
     except (SafetyError, UnreachablePoseError, ValueError) as error:
         note = f"{type(error).__name__}: {error}"
     # As in the simulator, the gripper follows the action even when the motion was refused.

@@ -7,6 +7,7 @@ scripted experts, dataset collection and evaluation in simulation. See ``docs/AR
 import os
 
 # Headless rendering through EGL unless the user chose a backend; must precede any mujoco import.
-os.environ.setdefault("MUJOCO_GL", "egl")
+if not os.environ.get("MUJOCO_GL"):  # unset or empty
+    os.environ["MUJOCO_GL"] = "egl"
 
 __version__ = "0.1.0"

@@ -77,8 +77,10 @@ def run_policy_episode(
             reason = f"not done after {steps} steps"
         video = None
         if recorder is not None and recorder.states and video_path is not None:
+            rig = sim.config.rig.cameras
+            camera = "front" if "front" in rig else rig[0]  # a single-camera rig has no front
             frames = [
-                sim.observe_state(s.qpos, s.qvel).cameras["front"].rgb for s in recorder.states
+                sim.observe_state(s.qpos, s.qvel).cameras[camera].rgb for s in recorder.states
             ]
             video = str(write_mp4(video_path, frames, fps=sim.config.record_rate_hz))
     return EpisodeResult(task, seed, instruction, success, steps, reason, video=video)

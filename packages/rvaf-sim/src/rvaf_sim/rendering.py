@@ -17,6 +17,7 @@ from rvaf_core.geometry import MUJOCO_TO_OPENCV_CAMERA, make_transform
 from rvaf_core.types import CameraFrame
 
 BACKGROUND_ID = -1  # segmentation value of pixels that show no geometry
+FAR_PLANE_FRACTION = 0.999  # depth this close to the far plane is "no geometry"
 
 
 def mujoco_camera_params(
@@ -71,25 +72,34 @@ class MultiCameraRenderer:
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
         return self._renderer.render()
 
-    def render(self, data: mujoco.MjData) -> dict[str, CameraFrame]:
+    def render(self, data: mujoco.MjData, *, segmentation: bool = True) -> dict[str, CameraFrame]:
         """One frame of every camera: RGB uint8, depth float32 metres (0 where there is no
-        geometry), segmentation int32 body ids (−1 where there is no geometry)."""
+        geometry), segmentation int32 body ids (−1 where there is no geometry).
+
+        ``segmentation=False`` skips the segmentation pass (a third of the time; the bridge does
+        not send it): pixels at the far clipping plane then count as showing no geometry."""
         frames: dict[str, CameraFrame] = {}
         renderer = self._renderer
+        far = float(self.model.vis.map.zfar * self.model.stat.extent)
         for camera in self.cameras:
             rgb = self._render(data, camera).copy()
             renderer.enable_depth_rendering()
             depth = self._render(data, camera).astype(np.float32)
             renderer.disable_depth_rendering()
+            if not segmentation:
+                depth[depth >= FAR_PLANE_FRACTION * far] = 0.0
+                params = mujoco_camera_params(self.model, data, camera, self.width, self.height)
+                frames[camera] = CameraFrame(camera=params, rgb=rgb, depth=depth)
+                continue
             renderer.enable_segmentation_rendering()
             seg_raw = self._render(data, camera)
             renderer.disable_segmentation_rendering()
             is_geom = (seg_raw[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & (seg_raw[..., 0] >= 0)
-            segmentation = np.full(seg_raw.shape[:2], BACKGROUND_ID, dtype=np.int32)
-            segmentation[is_geom] = self._geom_body[seg_raw[..., 0][is_geom]]
+            labels = np.full(seg_raw.shape[:2], BACKGROUND_ID, dtype=np.int32)
+            labels[is_geom] = self._geom_body[seg_raw[..., 0][is_geom]]
             depth[~is_geom] = 0.0  # the far plane is not a reading
             params = mujoco_camera_params(self.model, data, camera, self.width, self.height)
             frames[camera] = CameraFrame(
-                camera=params, rgb=rgb, depth=depth, segmentation=segmentation
+                camera=params, rgb=rgb, depth=depth, segmentation=labels
             )
         return frames

@@ -77,7 +77,7 @@ class SimArmBackend:
                 model.actuator_forcerange[self._gripper_id] = (-f, f)
             self.sim.gripper_open = opening >= GRIPPER_OPEN_WIDTH / 2
 
-    def read_gripper(self) -> tuple[float, float, bool, str]:
+    def read_gripper(self) -> tuple[float, float, bool, str, float]:
         with self.lock:
             force = abs(float(self.sim.data.actuator_force[self._gripper_id]))
             return (
@@ -85,6 +85,7 @@ class SimArmBackend:
                 force,
                 self._opening_speed > GRIPPER_MOVING_SPEED,
                 "",
+                float(self.sim.data.ctrl[self._gripper_id]),
             )
 
 
@@ -187,7 +188,7 @@ class SimRobot:
                     render_data.qvel[:] = self.sim.data.qvel
                 capture = time.time()
                 mujoco.mj_forward(model, render_data)
-                for name, frame in renderer.render(render_data).items():
+                for name, frame in renderer.render(render_data, segmentation=False).items():
                     publishers[name].put(CameraMessage(frame, capture).encode("sim-cameras"))
                 self.frames_published += 1
                 self._camera_ready.set()
@@ -208,7 +209,14 @@ class SimRobot:
             while not self._stop.is_set():
                 with self.lock:
                     success = self.sim.is_success()
-                status = SimStatus(self.task_name, self.seed, instruction, success, time.time())
+                status = SimStatus(
+                    self.task_name,
+                    self.seed,
+                    instruction,
+                    success,
+                    time.time(),
+                    self.sim.task.variation,
+                )
                 publisher.put(status.encode("sim-status"))
                 self._stop.wait(0.1)
         finally:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
@@ -22,6 +23,7 @@ def eval_command(
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
     from rvaf_model.policy import RVAFPolicy
+    from rvaf_sim.camera_rig import CameraRigConfig
     from rvaf_sim.evaluation import EvalConfig, evaluate
     from rvaf_sim.tasks.registry import UnknownTaskError, get_task, task_names
 
@@ -36,6 +38,9 @@ def eval_command(
     except (UnknownTaskError, ValueError) as error:
         raise typer.BadParameter(str(error)) from None
     policy = RVAFPolicy.from_checkpoint(checkpoint, device=device)
+    if policy.cameras is not None:  # render exactly the cameras the model was trained on
+        rig = CameraRigConfig(cameras=policy.cameras)
+        config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, rig=rig))
     report = evaluate(policy, config, out=out)
     typer.echo(report.markdown())
     typer.echo(f"results: {out / 'results.md'}, {out / 'results.json'}")

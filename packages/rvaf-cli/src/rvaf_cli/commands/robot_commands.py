@@ -49,19 +49,33 @@ def sim_robot_command(
     zenoh_config: Annotated[Path | None, typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = (
         None
     ),
+    cameras: Annotated[
+        list[str] | None, typer.Option("--cameras", help="Cameras to serve (default: all four).")
+    ] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve a MuJoCo episode on the bridge as a robot: cameras, joint state, commands."""
     _logging(verbose)
+    from rvaf_cli.commands.sim_commands import split_names
     from rvaf_robot.bridge.session import BridgeConfig
+    from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.sim_robot import SimRobot
+    from rvaf_sim.simulation import SimConfig
+
+    rig = CameraRigConfig(cameras=tuple(split_names(cameras)) or CAMERA_NAMES)
 
     if endpoint is None and zenoh_config is None:
         endpoint = DEFAULT_ENDPOINT
     listen = () if endpoint is None else (endpoint,)
     bridge = BridgeConfig(listen=listen, config_file=zenoh_config)
     with SimRobot(
-        task, seed, bridge, robot=robot, controller=controller, serve_expert=serve_expert
+        task,
+        seed,
+        bridge,
+        robot=robot,
+        controller=controller,
+        serve_expert=serve_expert,
+        sim_config=SimConfig(rig=rig),
     ) as sim_robot:
         typer.echo(
             f"simulated robot {robot!r} ({task}, seed {seed}) on {endpoint or zenoh_config}: "

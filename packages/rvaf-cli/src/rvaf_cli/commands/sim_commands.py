@@ -59,14 +59,36 @@ def collect_command(
     seed: Annotated[
         int, typer.Option("--seed", min=0, help="Offset of the episodes' training-seed block.")
     ] = 0,
+    cameras: Annotated[
+        list[str] | None,
+        typer.Option("--cameras", help="Cameras to record (default: the rig's four)."),
+    ] = None,
+    robot: Annotated[
+        str | None,
+        typer.Option(
+            "--robot",
+            help="Record from the bridge: 'sim' (the expert teaches a simulated robot) or a "
+            "robot JSON file (a person teaches the real arm).",
+        ),
+    ] = None,
+    instruction: Annotated[
+        str | None, typer.Option("--instruction", "-i", help="Real robot: the task's instruction.")
+    ] = None,
 ) -> None:
-    """Record scripted demonstrations in simulation into a dataset (resumable)."""
+    """Record demonstrations into a dataset (resumable): scripted in simulation, or from the
+    bridge with --robot."""
+    from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.collect import CollectConfig, collect
-    from rvaf_sim.tasks.registry import UnknownTaskError, task_names
+    from rvaf_sim.simulation import SimConfig
+    from rvaf_sim.tasks.registry import UnknownTaskError, get_task, task_names
 
     names = split_names(tasks)
     if names == ["all"]:
         names = task_names()
+    chosen = tuple(split_names(cameras)) or CAMERA_NAMES
+    if robot is not None:
+        _collect_from_bridge(robot, names, episodes, out, chosen, seed, instruction)
+        return
     try:
         config = CollectConfig(
             tasks=tuple(names),
@@ -75,7 +97,10 @@ def collect_command(
             workers=workers,
             video=video,
             seed_offset=seed,
+            sim=SimConfig(rig=CameraRigConfig(cameras=chosen)),
         )
+        for name in names:
+            get_task(name)
     except (UnknownTaskError, ValueError) as error:
         raise typer.BadParameter(str(error)) from None
     report = collect(config)
@@ -85,5 +110,51 @@ def collect_command(
     )
     for outcome in report.failed:
         typer.echo(f"  failed: {outcome.task} episode {outcome.index}: {outcome.failure}")
+    if report.failed:
+        raise typer.Exit(code=1)
+
+
+def _collect_from_bridge(
+    robot: str,
+    tasks: list[str],
+    episodes: int,
+    out: Path,
+    cameras: tuple[str, ...],
+    seed: int,
+    instruction: str | None,
+) -> None:
+    from rvaf_cli.bridge_collect import collect_real_over_bridge, collect_sim_over_bridge
+    from rvaf_sim.tasks.registry import UnknownTaskError, get_task
+
+    if robot == "sim":
+        try:
+            for name in tasks:
+                get_task(name)
+        except UnknownTaskError as error:
+            raise typer.BadParameter(str(error)) from None
+        report = collect_sim_over_bridge(
+            tuple(tasks), episodes, out, cameras=cameras, seed_offset=seed, echo=typer.echo
+        )
+    else:
+        if len(tasks) != 1 or instruction is None:
+            raise typer.BadParameter("a real robot records one --tasks NAME with an --instruction")
+        from rvaf_sim.scene import SCENE_BOUNDS
+
+        report = collect_real_over_bridge(
+            Path(robot),
+            tasks[0],
+            instruction,
+            episodes,
+            out,
+            scene_bounds=SCENE_BOUNDS,
+            echo=typer.echo,
+        )
+    typer.echo(
+        f"{len(report.written)} episodes written, {report.skipped_existing} already there, "
+        f"{len(report.failed)} failed, in {out}; {report.dropped_frames} frames dropped "
+        f"(no state within the bound), largest frame-state gap {report.max_gap * 1000:.1f} ms"
+    )
+    for task, index, failure in report.failed:
+        typer.echo(f"  failed: {task} episode {index}: {failure}")
     if report.failed:
         raise typer.Exit(code=1)

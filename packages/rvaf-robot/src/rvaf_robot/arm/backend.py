@@ -28,5 +28,5 @@ class ArmBackend(Protocol):
     def set_gripper(self, opening: float, force: float) -> None:
         """Start moving the fingers to ``opening`` metres with at most ``force`` newtons."""
 
-    def read_gripper(self) -> tuple[float, float, bool, str]:
-        """Opening (m), force (N), moving, fault ("" when fine)."""
+    def read_gripper(self) -> tuple[float, float, bool, str, float]:
+        """Opening (m), force (N), moving, fault ("" when fine), commanded opening (m)."""

@@ -307,8 +307,8 @@ class ArmServer:
                     self._last_trajectory,
                 )
             self._state_pub.put(state.encode(self.node))
-            opening, force, moving, fault = self.backend.read_gripper()
-            gripper = GripperState(opening, force, moving, fault, time.time())
+            opening, force, moving, fault, target = self.backend.read_gripper()
+            gripper = GripperState(opening, force, moving, fault, time.time(), target)
             self._gripper_pub.put(gripper.encode(self.node))
             next_tick += period
             delay = next_tick - time.monotonic()

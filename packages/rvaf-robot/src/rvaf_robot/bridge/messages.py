@@ -243,6 +243,7 @@ class GripperState:
     moving: bool
     fault: str  # "" when fine
     time: float
+    target: float  # metres: the opening last commanded (its open/closed state labels demos)
 
     def encode(self, sender: str) -> bytes:
         return encode_message(
@@ -255,6 +256,7 @@ class GripperState:
                 "moving": bool(self.moving),
                 "fault": self.fault,
                 "time": float(self.time),
+                "target": float(self.target),
             },
         )
 
@@ -267,6 +269,7 @@ class GripperState:
             _meta(message, "moving", bool),
             _meta(message, "fault", str),
             float(_meta(message, "time", (int, float))),
+            float(_meta(message, "target", (int, float))),
         )
 
 
@@ -445,6 +448,7 @@ class SimStatus:
     instruction: str
     success: bool
     time: float
+    variation: int
 
     def encode(self, sender: str) -> bytes:
         return encode_message(
@@ -454,6 +458,7 @@ class SimStatus:
                 "sender": sender,
                 "task": self.task,
                 "seed": int(self.seed),
+                "variation": int(self.variation),
                 "instruction": self.instruction,
                 "success": bool(self.success),
                 "time": float(self.time),
@@ -469,4 +474,5 @@ class SimStatus:
             _meta(message, "instruction", str),
             _meta(message, "success", bool),
             float(_meta(message, "time", (int, float))),
+            _meta(message, "variation", int),
         )

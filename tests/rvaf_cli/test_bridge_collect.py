@@ -1,0 +1,110 @@
+"""`rvaf collect --robot sim`: demonstrations recorded from the bridge (the scripted expert as
+the teacher, the simulated arm as the robot) are labelled like the simulator's own, and a
+single-camera dataset trains and evaluates like a four-camera one."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rvaf_cli.bridge_collect import collect_sim_over_bridge
+from rvaf_core.dataset_reader import Dataset
+from rvaf_core.seeds import episode_seed
+from rvaf_sim.camera_rig import CAMERA_NAMES
+from rvaf_sim.recording import record_demonstration
+
+RVAF = [sys.executable, "-m", "rvaf_cli"]
+
+
+def _rotation_angle(q1: np.ndarray, q2: np.ndarray) -> float:
+    return float(2 * np.arccos(np.clip(abs(np.dot(q1, q2)), 0.0, 1.0)))
+
+
+def test_bridge_recording_matches_the_simulators_own_labels(tmp_path: Path) -> None:
+    report = collect_sim_over_bridge(("pick_and_lift",), 1, tmp_path, cameras=CAMERA_NAMES)
+    assert report.written == [("pick_and_lift", 0, 4)]
+    assert report.max_gap <= 0.02
+    dataset = Dataset(tmp_path)
+    assert dataset.cameras == CAMERA_NAMES
+    episode = dataset.load_episode("pick_and_lift", 0)
+    recorded = [action for _, action in dataset.samples("pick_and_lift", 0)]
+    # The simulator's own recording of the same episode (same seed).
+    demo = record_demonstration("pick_and_lift", episode_seed("train", 0, 0))
+    assert len(recorded) == len(demo.keyframe_actions)
+    for got, want in zip(recorded, demo.keyframe_actions, strict=True):
+        assert np.linalg.norm(got.position - want.position) < 0.005
+        assert _rotation_angle(got.quaternion, want.quaternion) < 0.02
+        assert got.gripper_open == want.gripper_open
+    meta = json.loads(
+        (tmp_path / "episodes" / "pick_and_lift" / "000000" / "episode.json").read_text()
+    )
+    assert meta["extra"]["recorder"] == "bridge"
+    assert meta["extra"]["max_state_gap_s"] <= 0.02
+    assert episode.instruction.startswith("pick up the")
+    stamps = [observation.timestamp for observation, _ in dataset.samples("pick_and_lift", 0)]
+    assert stamps[0] >= 0.0
+    assert stamps == sorted(stamps)
+
+
+@pytest.mark.slow
+def test_a_single_camera_dataset_trains_and_evaluates(tmp_path: Path) -> None:
+    data, run, evaluation = tmp_path / "data", tmp_path / "run", tmp_path / "eval"
+    steps = [
+        [
+            "collect",
+            "--robot",
+            "sim",
+            "--tasks",
+            "reach_target",
+            "--episodes",
+            "1",
+            "--cameras",
+            "front",
+            "--out",
+            str(data),
+        ],
+        [
+            "train",
+            "--data",
+            str(data),
+            "--out",
+            str(run),
+            "--preset",
+            "tiny",
+            "--steps",
+            "2",
+            "--device",
+            "cpu",
+        ],
+        [
+            "eval",
+            "--checkpoint",
+            str(run / "checkpoint"),
+            "--tasks",
+            "reach_target",
+            "--episodes",
+            "1",
+            "--runs",
+            "1",
+            "--max-steps",
+            "1",
+            "--out",
+            str(evaluation),
+            "--video",
+        ],
+    ]
+    for command in steps:
+        result = subprocess.run([*RVAF, *command], capture_output=True, text=True, timeout=600)
+        assert result.returncode == 0, f"{command[0]}: {result.stderr[-3000:]}"
+    assert Dataset(data).cameras == ("front",)
+    training = json.loads((run / "checkpoint" / "training.json").read_text())
+    assert training["cameras"] == ["front"]
+    results = json.loads((evaluation / "results.json").read_text())
+    assert len(results["episodes"]) == 1
+    assert "policy raised" not in results["episodes"][0]["reason"]
+    assert list((evaluation / "videos").rglob("*.mp4"))
