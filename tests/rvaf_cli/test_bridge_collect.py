@@ -108,3 +108,58 @@ def test_a_single_camera_dataset_trains_and_evaluates(tmp_path: Path) -> None:
     assert len(results["episodes"]) == 1
     assert "policy raised" not in results["episodes"][0]["reason"]
     assert list((evaluation / "videos").rglob("*.mp4"))
+
+
+def _losses(run: Path) -> np.ndarray:
+    lines = (run / "metrics.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    column = header.index("loss")
+    return np.array([float(line.split(",")[column]) for line in lines[1:]])
+
+
+@pytest.mark.slow
+def test_a_model_learns_from_bridge_recordings_like_from_sim_recordings(tmp_path: Path) -> None:
+    """Same episodes (same seeds), recorded by the simulator and over the bridge, the same
+    training: the losses must fall alike (a small check; the datasets differ only in how they
+    were recorded)."""
+    commands = {
+        "sim": ["collect", "--tasks", "reach_target,pick_and_lift", "--episodes", "2"],
+        "bridge": [
+            "collect",
+            "--robot",
+            "sim",
+            "--tasks",
+            "reach_target,pick_and_lift",
+            "--episodes",
+            "2",
+        ],
+    }
+    curves = {}
+    for name, collect in commands.items():
+        data, run = tmp_path / f"{name}-data", tmp_path / f"{name}-run"
+        for command in (
+            [*collect, "--out", str(data)],
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(run),
+                "--preset",
+                "tiny",
+                "--steps",
+                "40",
+                "--device",
+                "cpu",
+                "--seed",
+                "0",
+            ],
+        ):
+            result = subprocess.run([*RVAF, *command], capture_output=True, text=True, timeout=600)
+            assert result.returncode == 0, f"{name} {command[0]}: {result.stderr[-3000:]}"
+        curves[name] = _losses(run)
+    for name, curve in curves.items():
+        print(name, np.round(curve, 2).tolist())
+        assert curve[-10:].mean() < 0.93 * curve[:5].mean(), f"{name} did not learn: {curve}"
+    ratio = curves["bridge"][-10:].mean() / curves["sim"][-10:].mean()
+    assert 0.8 < ratio < 1.25, f"final loss bridge / sim = {ratio:.2f}"

@@ -9,6 +9,7 @@ from __future__ import annotations
 import typer
 
 from rvaf_cli import __version__
+from rvaf_cli.commands.calibrate_command import calibrate_command
 from rvaf_cli.commands.eval_commands import ablate_command, eval_command, quickstart_command
 from rvaf_cli.commands.model_commands import train_command
 from rvaf_cli.commands.robot_commands import deploy_command, serve_command, sim_robot_command
@@ -46,6 +47,7 @@ app.command("ablate")(ablate_command)
 app.command("sim-robot")(sim_robot_command)
 app.command("deploy")(deploy_command)
 app.command("serve")(serve_command)
+app.command("calibrate")(calibrate_command)
 
 
 def main() -> None:

@@ -13,9 +13,9 @@ Contents so far (see ``docs/ARCHITECTURE.md`` for the whole plan):
   the ``ZenohArm`` client;
 * ``rvaf_robot.safety``: joint limits, the workspace box, trajectory checks;
 * ``rvaf_robot.deploy``: the policy loop of ``rvaf deploy``;
-* ``rvaf_robot.gripper``: the CAN gripper driver (python-can) and a simulated device.
-
-Still to come: calibration and recording from the bridge.
+* ``rvaf_robot.gripper``: the CAN gripper driver (python-can) and a simulated device;
+* ``rvaf_robot.recording``: demonstrations recorded from the bridge into the dataset format;
+* ``rvaf_robot.calibration``: checkerboard camera-to-robot calibration and its file.
 """
 
 __version__ = "0.1.0"

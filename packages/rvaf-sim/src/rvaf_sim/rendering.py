@@ -99,7 +99,5 @@ class MultiCameraRenderer:
             labels[is_geom] = self._geom_body[seg_raw[..., 0][is_geom]]
             depth[~is_geom] = 0.0  # the far plane is not a reading
             params = mujoco_camera_params(self.model, data, camera, self.width, self.height)
-            frames[camera] = CameraFrame(
-                camera=params, rgb=rgb, depth=depth, segmentation=labels
-            )
+            frames[camera] = CameraFrame(camera=params, rgb=rgb, depth=depth, segmentation=labels)
         return frames

@@ -1,0 +1,153 @@
+"""``rvaf calibrate``: calibrate a fixed camera to the robot base with a checkerboard."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def calibrate_command(
+    robot: Annotated[
+        str, typer.Option("--robot", help="'sim', or a robot JSON file (views taken by hand).")
+    ] = "sim",
+    camera: Annotated[
+        str, typer.Option("--camera", help="Fixed camera to calibrate (eye-to-hand).")
+    ] = "front",
+    views: Annotated[int, typer.Option("--views", min=5, help="Board poses to use.")] = 12,
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Calibration file to write (JSON).")
+    ] = Path("calibration.json"),
+    max_rms: Annotated[
+        float,
+        typer.Option("--max-rms", min=0.0, help="Refuse above this RMS reprojection error, px."),
+    ] = 1.0,
+    width: Annotated[int, typer.Option("--width", min=64, help="Sim only: image width.")] = 640,
+    height: Annotated[int, typer.Option("--height", min=48, help="Sim only: image height.")] = 480,
+    seed: Annotated[int, typer.Option("--seed", help="Sim only: seed of the board poses.")] = 0,
+    board_corners: Annotated[
+        tuple[int, int], typer.Option("--board-corners", help="Real: inner corners (cols rows).")
+    ] = (7, 6),
+    square: Annotated[float, typer.Option("--square", help="Real: square side, metres.")] = 0.025,
+) -> None:
+    """Calibrate a fixed camera to the robot base with a checkerboard held by the gripper.
+
+    Prints the camera's pose and reprojection error and writes the calibration file. With
+    --robot sim the simulator runs in this process, not over the bridge (the bridge's simulated
+    robot has no board yet): the scene gets a checkerboard fixed to the gripper, the arm is
+    posed by inverse kinematics (joint positions set directly, no motion) so that the board
+    faces the camera from varied angles, and the camera is rendered at --width × --height.
+    With a robot file, the arm (board in the gripper) is moved by hand between views and each
+    view is taken when you press Enter, over the bridge.
+    """
+    if robot != "sim":
+        _calibrate_real(Path(robot), camera, views, out, max_rms, board_corners, square)
+        return
+    import numpy as np
+
+    from rvaf_core.geometry import matrix_to_euler_xyz, matrix_to_quat
+    from rvaf_robot.calibration import CalibrationError, calibrate_eye_to_hand
+    from rvaf_robot.kinematics import pose_error
+    from rvaf_sim.calibration_board import simulated_calibration_views
+    from rvaf_sim.camera_rig import FIXED_CAMERAS
+
+    fixed = [c.name for c in FIXED_CAMERAS]
+    if camera not in fixed:
+        raise typer.BadParameter(
+            f"the simulated rig's fixed cameras are {fixed}; the wrist camera needs eye-in-hand "
+            "calibration with a board on the table, which the simulator does not offer yet",
+            param_hint="--camera",
+        )
+    typer.echo(f"posing the simulated arm for {views} views of the board from {camera!r}…")
+    collected = simulated_calibration_views(camera, views, width=width, height=height, seed=seed)
+    if len(collected.views) < views:
+        typer.echo(
+            f"  only {len(collected.views)} of {views} poses were reachable with the board "
+            f"fully in view ({collected.tried} tried)"
+        )
+    try:
+        result = calibrate_eye_to_hand(
+            [(view.T_base_tool, view.rgb) for view in collected.views],
+            collected.board,
+            collected.camera.intrinsics,  # what the camera's frames carry as K
+            max_rms_px=max_rms,
+        )
+    except CalibrationError as error:
+        typer.echo(f"calibration failed: {error}", err=True)
+        raise typer.Exit(1) from None
+    path = result.to_calibration(camera).save(out)
+
+    T = result.T_base_cam
+    position = ", ".join(f"{v:.4f}" for v in T[:3, 3])
+    quat = ", ".join(f"{v:.4f}" for v in matrix_to_quat(T[:3, :3]))
+    euler = ", ".join(f"{v:.2f}" for v in np.degrees(matrix_to_euler_xyz(T[:3, :3])))
+    typer.echo(f"camera {camera!r} in the robot base frame (T_base_cam, OpenCV camera axes):")
+    typer.echo(f"  position    [{position}] m")
+    typer.echo(f"  quaternion  [{quat}] (x, y, z, w); Euler xyz [{euler}]°")
+    typer.echo(
+        f"  reprojection RMS {result.rms_px:.3f} px, max {result.max_px:.3f} px over "
+        f"{result.views} views (limit {max_rms} px)"
+    )
+    position_error, angle_error = pose_error(T, collected.camera.extrinsics)
+    typer.echo(
+        f"  against the simulator's true pose: {1000 * position_error:.2f} mm, "
+        f"{np.degrees(angle_error):.3f}°"
+    )
+    typer.echo(f"saved to {path}")
+
+
+def _calibrate_real(
+    robot_file: Path,
+    camera: str,
+    views: int,
+    out: Path,
+    max_rms: float,
+    board_corners: tuple[int, int],
+    square: float,
+) -> None:
+    from rvaf_robot.arm.zenoh_arm import ZenohArm
+    from rvaf_robot.bridge.observer import CameraObserver
+    from rvaf_robot.calibration import CalibrationError, Checkerboard, calibrate_eye_to_hand
+    from rvaf_robot.calibration.bridge_views import capture_view
+    from rvaf_robot.kinematics import ArmKinematics
+    from rvaf_robot.robot_config import RobotConfig
+
+    config = RobotConfig.load(robot_file)
+    board = Checkerboard(inner_corners=board_corners, square=square)
+    kinematics = ArmKinematics()
+    taken: list[tuple] = []
+    intrinsics = None
+    with ZenohArm(
+        config.keys, config.bridge(), node=config.controller, arm_node=config.arm_node
+    ) as arm:
+        observer = CameraObserver(arm.session, config.keys, (camera,))
+        try:
+            while len(taken) < views:
+                answer = typer.prompt(
+                    f"view {len(taken) + 1}/{views}: move the board, hold still, Enter (q to stop)",
+                    default="",
+                    show_default=False,
+                )
+                if answer.strip() == "q":
+                    break
+                try:
+                    T_base_tool, rgb, intrinsics = capture_view(arm, observer, kinematics, camera)
+                except (ValueError, TimeoutError) as error:
+                    typer.echo(f"  not taken: {error}")
+                    continue
+                taken.append((T_base_tool, rgb))
+        finally:
+            observer.close()
+    if intrinsics is None:
+        raise typer.BadParameter("no view was taken")
+    try:
+        result = calibrate_eye_to_hand(taken, board, intrinsics, max_rms_px=max_rms)
+    except CalibrationError as error:
+        typer.echo(f"calibration failed: {error}", err=True)
+        raise typer.Exit(1) from None
+    path = result.to_calibration(camera).save(out)
+    typer.echo(
+        f"T_base_cam position {result.T_base_cam[:3, 3].round(4).tolist()} m, reprojection "
+        f"RMS {result.rms_px:.3f} px over {result.views} views; saved to {path}"
+    )
