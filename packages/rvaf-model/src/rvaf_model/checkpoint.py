@@ -5,6 +5,10 @@ A checkpoint directory holds ``config.json`` (the RVAFConfig), ``model.safetenso
 and ``training.json`` (step, RNG states, metrics of the last step). Loading parses JSON and
 safetensors only, so it never executes code. Directories are written to a temporary name and
 renamed into place: a crash never leaves a half-written checkpoint under the final name.
+
+RVAF++ (``config.sam2`` set) writes ``adapter.safetensors`` + ``base_encoder.json`` in place of
+``model.safetensors``: the LoRA and RVAF weights without SAM2's frozen base
+(``adapter_checkpoint.py``). RVAF's checkpoints are unchanged.
 """
 
 from __future__ import annotations
@@ -74,8 +78,11 @@ def save_checkpoint(
     (temporary / CONFIG_FILE).write_text(
         json.dumps({"checkpoint_version": CHECKPOINT_VERSION, "config": config.to_json()}, indent=2)
     )
-    weights = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    save_file(weights, temporary / MODEL_FILE)
+    if config.sam2 is None:
+        weights = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+        save_file(weights, temporary / MODEL_FILE)
+    else:
+        _adapter_checkpoint().write_adapter(temporary, model)
     if optimizer is not None:
         tensors, plain = _flatten_optimizer(optimizer.state_dict())
         save_file(tensors, temporary / OPTIMIZER_TENSORS)
@@ -108,7 +115,24 @@ def load_config(directory: Path) -> RVAFConfig:
     return RVAFConfig.from_json(data["config"])
 
 
+def _adapter_checkpoint():
+    # Imported at use: adapter_checkpoint imports CheckpointError from this module.
+    from rvaf_model import adapter_checkpoint
+
+    return adapter_checkpoint
+
+
 def load_weights(directory: Path, model: torch.nn.Module) -> None:
+    """The checkpoint's weights into ``model``; for RVAF++ its adapter onto the loaded base."""
+    adapters = _adapter_checkpoint()
+    if getattr(model, "image_encoder", None) is not None:
+        adapters.read_adapter(Path(directory), model)
+        return
+    if (Path(directory) / adapters.ADAPTER_FILE).is_file():
+        raise CheckpointError(
+            f"{directory} is an RVAF++ checkpoint (an adapter onto SAM2); build the model from "
+            "its config (RVAFPolicy.from_checkpoint does)"
+        )
     path = Path(directory) / MODEL_FILE
     if not path.is_file():
         raise CheckpointError(f"{directory}: {MODEL_FILE} is missing")

@@ -1,7 +1,12 @@
 """Configuration of the RVAF policy: every ablation switch of the paper's Table II is a field.
 
-Presets are plain functions (``quickstart``, ``paper``, ``tiny``); ``PRESETS`` maps names to
-them. A config is saved as JSON beside every checkpoint and validated when it is built.
+Presets are plain functions (``quickstart``, ``paper``, ``tiny`` and the RVAF++ ones
+``paper_plus``, ``quickstart_plus``, ``tiny_plus``); ``PRESETS`` maps names to them. A config
+is saved as JSON beside every checkpoint and validated when it is built.
+
+RVAF++ (paper §III-F) is the same model with ``sam2`` set: SAM2's image encoder, fine-tuned
+with LoRA, provides the visual features of every view (``Sam2Settings``). Without it (``None``)
+nothing of RVAF++ is built and the config's JSON has no ``sam2`` key, exactly as before RVAF++.
 """
 
 from __future__ import annotations
@@ -14,6 +19,59 @@ from ampattention import VARIANTS
 
 AttentionVariant = Literal["amp", "amp_no_cmrr", "standard"]
 KNOWN_VIEWS = ("top", "front", "right", "left", "back")
+# SAM2's FPN levels have strides 4, 8 and 16 (Hiera: a stride-4 patch embedding, then three
+# 2× query-pooling stages, the stride-32 level folded into the stride-16 one by the neck).
+SAM2_TOKEN_STRIDE = 16
+
+
+@dataclass(frozen=True)
+class Sam2Settings:
+    """RVAF++: SAM2's image encoder on the RGB of every view, LoRA on its attention."""
+
+    # Where the frozen base weights are: a directory (``save_pretrained`` output, or a
+    # ``hf download --local-dir``), a Hugging Face cache repo directory
+    # (``models--facebook--sam2.1-hiera-tiny``), or a repo id looked up in the local cache
+    # only. Never downloaded. None: must be given before a model is built (``--encoder-weights``).
+    weights: str | None = None
+    lora_rank: int = 16  # paper §III-F: "a default rank of 16" (SAM2Act: lora_r = 16 too)
+    # alpha = scale × rank; scale 1 as the SAM-LoRA layers SAM2Act uses (no alpha there).
+    lora_scale: float = 1.0
+    # Hiera's fused q/k/v projection and the attention output projection of every block:
+    # "attn.proj" never matches a block's own "proj" (its residual projection between stages).
+    lora_targets: tuple[str, ...] = ("attn.qkv", "attn.proj")
+    # SAM2Act's multi-resolution upsampling: the encoder's stride-8 and stride-4 features are
+    # fused into the translation head's upsampling path; False: RVT-2's single convex upsampling.
+    multires_upsampling: bool = True
+    # Channels after the ×2 and ×4 upsampling steps (SAM2Act: 64 and 32, the widths of SAM2's
+    # own high-resolution projections conv_s1/conv_s0).
+    upsample_channels: tuple[int, int] = (64, 32)
+
+    def __post_init__(self) -> None:
+        def fail(name: str, expected: str) -> None:
+            raise ValueError(f"Sam2Settings.{name} must be {expected}, got {getattr(self, name)!r}")
+
+        if self.weights is not None and (not isinstance(self.weights, str) or not self.weights):
+            fail("weights", "None or a non-empty path / repo id")
+        if self.lora_rank < 1:
+            fail("lora_rank", "≥ 1")
+        if not self.lora_scale > 0:
+            fail("lora_scale", "> 0")
+        if not self.lora_targets or not all(isinstance(t, str) and t for t in self.lora_targets):
+            fail("lora_targets", "a non-empty tuple of module-name suffixes")
+        if len(self.upsample_channels) != 2 or min(self.upsample_channels) < 1:
+            fail("upsample_channels", "two channel counts ≥ 1")
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Sam2Settings:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown Sam2Settings fields {sorted(unknown)}")
+        values = dict(data)
+        for name in ("lora_targets", "upsample_channels"):
+            if name in values:
+                values[name] = tuple(values[name])
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -57,6 +115,8 @@ class RVAFConfig:
     stage2_location_noise: float = 0.1  # cube units added to the zoom centre in training
     rotation_jitter_bins: int = 2  # teacher-forcing jitter of the conditioning bins
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the config
+    # --- RVAF++ (paper §III-F) ------------------------------------------------------------
+    sam2: Sam2Settings | None = None  # None: RVAF (the patch embedding sees all 10 channels)
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
@@ -96,15 +156,38 @@ class RVAFConfig:
             fail("ff_multiplier", "≥ 1")
         if not 0.0 <= self.dropout < 1.0:
             fail("dropout", "in [0, 1)")
+        if self.sam2 is not None:
+            if not isinstance(self.sam2, Sam2Settings):
+                fail("sam2", "None or a Sam2Settings")
+            # SAM2's input is 16 × tokens_per_side pixels, which Hiera needs to be a multiple
+            # of 32 (its stride-32 stage), so the token grid must have an even side.
+            if self.tokens_per_side % 2:
+                fail("image_size", "image_size / patch_size even for RVAF++ (SAM2's stride 32)")
+            # Multi-resolution upsampling reaches 4 × tokens_per_side, then S/2 before its
+            # last ×2 step: S/2 must not be below the ×4 grid.
+            if self.sam2.multires_upsampling and (self.image_size % 2 or self.patch_size < 8):
+                fail("patch_size", "≥ 8 with an even image_size for multi-resolution upsampling")
 
     @property
     def tokens_per_side(self) -> int:
         return self.image_size // self.patch_size
 
+    @property
+    def encoder_image_size(self) -> int:
+        """RVAF++: pixels per side of the RGB given to SAM2, chosen so that its stride-16
+        features lie exactly on the token grid (224-px views, 16×16 tokens → 256 px, as
+        SAM2Act resizes the RGB to 256)."""
+        return SAM2_TOKEN_STRIDE * self.tokens_per_side
+
     def to_json(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["views"] = list(self.views)
         data["scene_bounds"] = list(self.scene_bounds)
+        if self.sam2 is None:
+            del data["sam2"]  # RVAF's config.json stays exactly what it was before RVAF++
+        else:
+            data["sam2"]["lora_targets"] = list(self.sam2.lora_targets)
+            data["sam2"]["upsample_channels"] = list(self.sam2.upsample_channels)
         return data
 
     @classmethod
@@ -117,6 +200,8 @@ class RVAFConfig:
         for name in ("views", "scene_bounds"):
             if name in values:
                 values[name] = tuple(values[name])
+        if values.get("sam2") is not None:
+            values["sam2"] = Sam2Settings.from_json(values["sam2"])
         return cls(**values)
 
 
@@ -165,7 +250,49 @@ def tiny() -> RVAFConfig:
     )
 
 
-PRESETS = {"paper": paper, "quickstart": quickstart, "tiny": tiny}
+def paper_plus() -> RVAFConfig:
+    """The paper's RVAF++ (§III-F, §IV-A): the paper's RVAF network on SAM2's image encoder
+    with LoRA rank 16; batch 64 over 8 GPUs (8 per GPU), about 110K steps, lr 3.2e-3 for the
+    global batch, LAMB, cosine decay after 2,000 warm-up steps, 224-px views (all from §IV-A).
+
+    Assumptions (the paper does not say): the SAM2 size, SAM2.1 Hiera-B+ as SAM2Act
+    (``sam2_config = sam2.1_hiera_b+``); SAM2Act's multi-resolution upsampling; everything
+    else as the ``paper`` preset. The weights are looked up in the local Hugging Face cache only.
+    """
+    return dataclasses.replace(
+        paper(),
+        batch_size=8,
+        steps=110_000,
+        learning_rate=3.2e-3 / 64,
+        warmup_steps=2000,
+        sam2=Sam2Settings(weights="facebook/sam2.1-hiera-base-plus", lora_rank=16),
+    )
+
+
+def quickstart_plus() -> RVAFConfig:
+    """The quickstart network on SAM2.1 Hiera-T (the smallest SAM2, an assumption: the
+    paper has no CPU-sized RVAF++); 64-px views → 128 px into SAM2."""
+    return dataclasses.replace(
+        quickstart(), sam2=Sam2Settings(weights="facebook/sam2.1-hiera-tiny", lora_rank=16)
+    )
+
+
+def tiny_plus() -> RVAFConfig:
+    """For tests: the tiny network on a tiny randomly initialised SAM2 given by path
+    (``sam2_weights.save_random_encoder``); LoRA rank 4 instead of 16 for speed."""
+    return dataclasses.replace(
+        tiny(), sam2=Sam2Settings(weights=None, lora_rank=4, upsample_channels=(16, 8))
+    )
+
+
+PRESETS = {
+    "paper": paper,
+    "quickstart": quickstart,
+    "tiny": tiny,
+    "paper_plus": paper_plus,
+    "quickstart_plus": quickstart_plus,
+    "tiny_plus": tiny_plus,
+}
 
 
 def preset(name: str) -> RVAFConfig:

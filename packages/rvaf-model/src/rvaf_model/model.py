@@ -4,7 +4,12 @@ Stage 1 sees the whole scene; with ``coarse_to_fine`` stage 2 re-renders the clo
 stage 1's point (in training: the ground truth plus noise, as RVT-2) zoomed by ``zoom`` and
 refines the translation; rotation, gripper and collision come from the last stage.
 
-Axes: b batch, v views, S view size, g grid points.
+RVAF++ (``config.sam2`` set, paper §III-F): one SAM2 image encoder with LoRA
+(``Sam2ImageEncoder``) encodes the RGB of every stage's views; each stage fuses the features
+into its tokens and its heatmap upsampling. The encoder's base weights come from
+``config.sam2.weights`` on disk, or from ``image_encoder`` when one is passed in.
+
+Axes: b batch, v views, c channels, S view size, g grid points.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from einops import rearrange
 from torch import nn
 
 import ampattention
@@ -21,7 +27,8 @@ from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig
 from rvaf_model.heatmap_point import cube_grid, heatmap_scores
 from rvaf_model.losses import rotation_loss, translation_loss
-from rvaf_model.renderer import VirtualViewRenderer
+from rvaf_model.renderer import RGB, VirtualViewRenderer
+from rvaf_model.sam2_encoder import Sam2Features, Sam2ImageEncoder
 from rvaf_model.stage_network import StageNetwork
 from rvaf_model.targets import gaussian_heatmaps
 
@@ -37,13 +44,21 @@ class Prediction:
 
 
 class RVAFModel(nn.Module):
-    def __init__(self, config: RVAFConfig, text_dim: int) -> None:
+    def __init__(
+        self, config: RVAFConfig, text_dim: int, image_encoder: Sam2ImageEncoder | None = None
+    ) -> None:
         super().__init__()
         self.config = config
+        if image_encoder is not None and config.sam2 is None:
+            raise ValueError("an image_encoder was given but config.sam2 is None (not RVAF++)")
+        if config.sam2 is not None and image_encoder is None:
+            image_encoder = Sam2ImageEncoder.load(config.sam2, config.encoder_image_size)
+        self.image_encoder = image_encoder  # None for RVAF: nothing registered
+        visual_dim = image_encoder.feature_dim if image_encoder is not None else None
         self.renderer = VirtualViewRenderer(config.image_size, config.views)
-        self.stages = nn.ModuleList([StageNetwork(config, text_dim)])
+        self.stages = nn.ModuleList([StageNetwork(config, text_dim, visual_dim)])
         if config.coarse_to_fine:
-            self.stages.append(StageNetwork(config, text_dim))
+            self.stages.append(StageNetwork(config, text_dim, visual_dim))
         self.instruction_summary = nn.Linear(text_dim, config.width)
         self.action_head = ActionHead(config.width, len(config.views), config.rotation_bins)
         self.register_buffer("grid", cube_grid(config.grid_resolution), persistent=False)
@@ -54,6 +69,19 @@ class RVAFModel(nn.Module):
         zoom = self.config.zoom if center is not None else 1.0
         return self.renderer.render(
             batch.points, batch.colours, batch.valid, center=center, zoom=zoom
+        )
+
+    def _visual(self, images: torch.Tensor) -> Sam2Features | None:
+        """RVAF++: SAM2 features of the rendered views' RGB; None for RVAF."""
+        if self.image_encoder is None:
+            return None
+        rgb = rearrange(images[:, :, RGB], "b v c H W -> (b v) c H W")  # (b·v, 3, S, S)
+        return self.image_encoder(rgb)
+
+    def _run_stage(self, stage: StageNetwork, batch: Batch, center: torch.Tensor | None):
+        images = self._render(batch, center)  # (b, v, 10, S, S)
+        return stage(
+            images, batch.text, batch.text_mask, batch.proprio, visual=self._visual(images)
         )
 
     def _project(self, points: torch.Tensor, center: torch.Tensor | None) -> torch.Tensor:
@@ -82,9 +110,7 @@ class RVAFModel(nn.Module):
             if index == 1:
                 noise = (torch.rand_like(target) * 2 - 1) * config.stage2_location_noise
                 center = target + noise
-            heatmaps, features = stage(
-                self._render(batch, center), batch.text, batch.text_mask, batch.proprio
-            )
+            heatmaps, features = self._run_stage(stage, batch, center)
             pixels = self._project(target[:, None], center)[:, :, 0]  # (b, v, 2)
             goal = gaussian_heatmaps(pixels, config.image_size, config.heatmap_sigma)
             losses[f"translation_{index + 1}"] = translation_loss(heatmaps, goal)
@@ -124,9 +150,7 @@ class RVAFModel(nn.Module):
         for index, stage in enumerate(self.stages):
             if index == 1:
                 center = point
-            heatmaps, features = stage(
-                self._render(batch, center), batch.text, batch.text_mask, batch.proprio
-            )
+            heatmaps, features = self._run_stage(stage, batch, center)
             grid = self.grid.to(heatmaps.device)[None].expand(b, -1, -1)  # in this stage's frame
             scores = heatmap_scores(heatmaps, self.renderer.project(grid), config.image_size)
             local = grid[torch.arange(b), scores.argmax(dim=1)]  # (b, 3)

@@ -14,7 +14,7 @@ import torch
 
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_model.batch import Batch
-from rvaf_model.checkpoint import load_config, load_weights, training_cameras
+from rvaf_model.checkpoint import CheckpointError, load_config, load_weights, training_cameras
 from rvaf_model.config import RVAFConfig
 from rvaf_model.model import Prediction, RVAFModel
 from rvaf_model.point_cloud import cube_to_base, pad_point_clouds
@@ -44,8 +44,20 @@ class RVAFPolicy:
         self.reset()
 
     @classmethod
-    def from_checkpoint(cls, directory: Path | str, device: str = "cpu") -> RVAFPolicy:
+    def from_checkpoint(
+        cls,
+        directory: Path | str,
+        device: str = "cpu",
+        encoder_weights: Path | str | None = None,
+    ) -> RVAFPolicy:
+        """``encoder_weights``: RVAF++ only, where SAM2's base weights are now, in place of the
+        location the checkpoint remembers (``config.sam2.weights``)."""
         config = load_config(Path(directory))
+        if encoder_weights is not None:
+            if config.sam2 is None:
+                raise CheckpointError(f"{directory} is not RVAF++: it has no SAM2 encoder to load")
+            sam2 = dataclasses.replace(config.sam2, weights=str(encoder_weights))
+            config = dataclasses.replace(config, sam2=sam2)
         encoder = make_text_encoder(
             config.text_encoder,
             clip_weights=config.clip_weights,

@@ -1,6 +1,12 @@
 """One stage of RVAF: virtual views → patches → task-guided intra-view and inter-view
 AmpAttention → per-view translation heatmaps (paper Fig. 2, §III-B/D/E; RVT-2's MVT).
 
+RVAF++ (``config.sam2`` set, §III-F): the patch embedding sees only the 7 geometry channels
+(xyz, depth, pixel location); SAM2's features of the view's RGB, computed once for both stages
+by ``RVAFModel``, are fused with those patch tokens (``VisualTokenFusion``) and, with
+``multires_upsampling``, into the heatmap's upsampling (``MultiResolutionUpsampleHead``). The
+attention stack, the text path and the feature map handed to the action head are unchanged.
+
 Axes: b batch, v views, c channels, S view size, h/w tokens per side, n = h·w tokens per view,
 t text tokens, d width.
 """
@@ -13,23 +19,32 @@ from torch import nn
 
 from rvaf_model.blocks import BlockStack
 from rvaf_model.config import RVAFConfig
+from rvaf_model.multires_upsampling import MultiResolutionUpsampleHead
+from rvaf_model.sam2_encoder import Sam2Features
 from rvaf_model.upsampling import ConvexUpsampleHead
+from rvaf_model.visual_fusion import VisualTokenFusion
 
 RENDER_CHANNELS = 10  # RGB 3, xyz 3, depth 1, pixel location 3 (RVT-2)
+GEOMETRY = slice(3, 10)  # RVAF++: the channels after RGB, which SAM2 does not see
 PROPRIO_DIM = 2  # gripper opening (normalised), episode step (normalised)
 
 
 class StageNetwork(nn.Module):
     """The multi-view transformer of one coarse-to-fine stage."""
 
-    def __init__(self, config: RVAFConfig, text_dim: int) -> None:
+    def __init__(self, config: RVAFConfig, text_dim: int, visual_dim: int | None = None) -> None:
+        """``visual_dim``: RVAF++'s SAM2 FPN width (required when ``config.sam2`` is set)."""
         super().__init__()
         self.config = config
         d, views, side = config.width, len(config.views), config.tokens_per_side
+        plus = config.sam2 is not None
+        if plus and visual_dim is None:
+            raise ValueError("an RVAF++ stage (config.sam2 set) needs visual_dim, SAM2's width")
+        channels = GEOMETRY.stop - GEOMETRY.start if plus else RENDER_CHANNELS
         # RVT-2 runs a 1×1 convolution at full resolution before patchifying; patchifying the
         # 10 rendered channels directly is several times cheaper on a CPU and loses little.
         self.patchify = nn.Sequential(
-            nn.Conv2d(RENDER_CHANNELS, d, config.patch_size, stride=config.patch_size),
+            nn.Conv2d(channels, d, config.patch_size, stride=config.patch_size),
             nn.GroupNorm(8 if d >= 64 else 1, d),
             nn.LeakyReLU(0.02),
         )
@@ -56,7 +71,14 @@ class StageNetwork(nn.Module):
             config.dropout,
             config.ff_multiplier,
         )
-        self.translation_head = ConvexUpsampleHead(d, 1, config.patch_size)
+        if plus:
+            self.visual = VisualTokenFusion(visual_dim, d)
+        if plus and config.sam2.multires_upsampling:
+            self.translation_head = MultiResolutionUpsampleHead(
+                d, visual_dim, config.sam2.upsample_channels, config.image_size
+            )
+        else:
+            self.translation_head = ConvexUpsampleHead(d, 1, config.patch_size)
 
     def forward(
         self,
@@ -64,13 +86,20 @@ class StageNetwork(nn.Module):
         text: torch.Tensor,  # (b, t, text_dim)
         text_mask: torch.Tensor,  # (b, t) True = real token
         proprio: torch.Tensor,  # (b, 2)
+        visual: Sam2Features | None = None,  # RVAF++: SAM2 on these views' RGB, (b·v, f, …)
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Heatmap logits (b, v, S, S) and token features (b, v, d, h, w)."""
         b, v = images.shape[:2]
         side = self.config.tokens_per_side
+        if (visual is None) != (self.config.sam2 is None):
+            raise ValueError("SAM2 features are given exactly when config.sam2 is set")
+        if visual is not None:
+            images = images[:, :, GEOMETRY]  # (b, v, 7, S, S): SAM2 has the RGB
         x = rearrange(images, "b v c H W -> (b v) c H W")
         x = self.patchify(x)  # (b·v, d, h, w)
         tokens = rearrange(x, "(b v) d h w -> b v (h w) d", b=b)
+        if visual is not None:
+            tokens = self.visual(tokens, visual.tokens)  # (b, v, n, d)
         tokens = tokens + self.position + self.proprio(proprio)[:, None, None, :]
         words = self.text_proj(text)  # (b, t, d)
         t = words.shape[1]
@@ -97,7 +126,10 @@ class StageNetwork(nn.Module):
             tokens = self.inter(sequence, key_padding_mask=mask)[:, t:]
 
         features = rearrange(tokens, "b (v h w) d -> (b v) d h w", v=v, h=side, w=side)
-        heatmaps = self.translation_head(features)  # (b·v, 1, S, S)
+        if visual is not None and self.config.sam2.multires_upsampling:
+            heatmaps = self.translation_head(features, visual.stride8, visual.stride4)
+        else:
+            heatmaps = self.translation_head(features)  # (b·v, 1, S, S)
         return (
             rearrange(heatmaps, "(b v) 1 H W -> b v H W", b=b),
             rearrange(features, "(b v) d h w -> b v d h w", b=b),

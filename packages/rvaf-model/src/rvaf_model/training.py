@@ -120,7 +120,9 @@ def step_batch(
 def _make_optimizer(model: torch.nn.Module, config: RVAFConfig, world: int):
     from pytorch_optimizer import Lamb  # a maintained LAMB; imported here: it loads slowly
 
-    return Lamb(model.parameters(), lr=_peak_lr(config, world), weight_decay=config.weight_decay)
+    # RVAF++: SAM2's frozen base stays out of the optimiser (for RVAF every parameter trains).
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    return Lamb(trainable, lr=_peak_lr(config, world), weight_decay=config.weight_decay)
 
 
 def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:

@@ -20,9 +20,18 @@ def eval_command(
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 25,
     video: Annotated[bool, typer.Option("--video", help="An mp4 per episode.")] = False,
     device: Annotated[str, typer.Option("--device")] = "cpu",
+    encoder_weights: Annotated[
+        Path | None,
+        typer.Option(
+            "--encoder-weights",
+            help="RVAF++: SAM2 weights here instead of where the checkpoint remembers them.",
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
+    from rvaf_model.checkpoint import CheckpointError
     from rvaf_model.policy import RVAFPolicy
+    from rvaf_model.sam2_weights import Sam2WeightsError
     from rvaf_sim.camera_rig import CameraRigConfig
     from rvaf_sim.evaluation import EvalConfig, evaluate
     from rvaf_sim.tasks.registry import UnknownTaskError, get_task, task_names
@@ -37,7 +46,13 @@ def eval_command(
         )
     except (UnknownTaskError, ValueError) as error:
         raise typer.BadParameter(str(error)) from None
-    policy = RVAFPolicy.from_checkpoint(checkpoint, device=device)
+    try:
+        policy = RVAFPolicy.from_checkpoint(
+            checkpoint, device=device, encoder_weights=encoder_weights
+        )
+    except (CheckpointError, Sam2WeightsError) as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(code=2) from None
     if policy.cameras is not None:  # render exactly the cameras the model was trained on
         rig = CameraRigConfig(cameras=policy.cameras)
         config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, rig=rig))

@@ -12,7 +12,13 @@ def train_command(
     data: Annotated[Path, typer.Option("--data", "-d", help="Dataset directory (rvaf collect).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Run directory; resumed if it exists.")],
     preset: Annotated[
-        str, typer.Option("--preset", "-p", help="quickstart, paper or tiny.")
+        str,
+        typer.Option(
+            "--preset",
+            "-p",
+            help="quickstart, paper, tiny, or RVAF++ (SAM2 + LoRA): paper_plus, "
+            "quickstart_plus, tiny_plus.",
+        ),
     ] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Override the steps.")] = None,
     attention: Annotated[
@@ -21,18 +27,36 @@ def train_command(
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
     save_every: Annotated[int, typer.Option("--save-every", min=1)] = 500,
+    encoder_weights: Annotated[
+        str | None,
+        typer.Option(
+            "--encoder-weights",
+            help="RVAF++ presets: SAM2 weights on disk (a save_pretrained or --local-dir "
+            "download directory, a Hugging Face cache repo directory, or a repo id already in "
+            "the local cache); remembered by the checkpoint. Never downloaded.",
+        ),
+    ] = None,
 ) -> None:
     """Train RVAF (one process, or many under torchrun) and write checkpoint/ and curves."""
     import dataclasses
 
     from rvaf_core.dataset import DatasetError
     from rvaf_model.config import preset as make_preset
+    from rvaf_model.sam2_weights import Sam2WeightsError
     from rvaf_model.training import TrainOptions, train
 
     try:
         config = make_preset(preset)
         if attention is not None:
             config = dataclasses.replace(config, attention=attention)
+        if encoder_weights is not None:
+            if config.sam2 is None:
+                raise ValueError(f"--encoder-weights is for the RVAF++ presets, not {preset!r}")
+            local = Path(encoder_weights).expanduser()
+            location = str(local.resolve()) if local.exists() else encoder_weights
+            config = dataclasses.replace(
+                config, sam2=dataclasses.replace(config.sam2, weights=location)
+            )
     except ValueError as error:
         raise typer.BadParameter(str(error)) from None
     try:
@@ -42,7 +66,7 @@ def train_command(
                 data=data, out=out, steps=steps, seed=seed, device=device, save_every=save_every
             ),
         )
-    except DatasetError as error:
+    except (DatasetError, Sam2WeightsError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(code=2) from None
     typer.echo(
