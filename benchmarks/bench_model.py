@@ -13,81 +13,22 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import resource
-import statistics
 import subprocess
 import sys
-import time
 
 import torch
+from model_timing import TEXT_DIM, peak_mib, time_model
 
-from rvaf_model.batch import Batch
 from rvaf_model.config import preset
 from rvaf_model.model import RVAFModel
 
-TEXT_DIM = 384  # MiniLM's width
-
-
-def synthetic_batch(b: int, points: int, tokens: int, bins: int) -> Batch:
-    g = torch.Generator().manual_seed(0)
-    return Batch(
-        points=torch.rand(b, points, 3, generator=g) * 1.8 - 0.9,
-        colours=torch.rand(b, points, 3, generator=g),
-        valid=torch.ones(b, points, dtype=torch.bool),
-        text=torch.randn(b, tokens, TEXT_DIM, generator=g),
-        text_mask=torch.ones(b, tokens, dtype=torch.bool),
-        proprio=torch.rand(b, 2, generator=g),
-        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
-        rotation_bins=torch.randint(0, bins, (b, 3), generator=g),
-        gripper_open=torch.randint(0, 2, (b,), generator=g),
-        ignore_collisions=torch.randint(0, 2, (b,), generator=g),
-    )
-
 
 def measure(preset_name: str, attention: str, batch_size: int, reps: int, device: str) -> dict:
-    from pytorch_optimizer import Lamb
-
     config = dataclasses.replace(preset(preset_name), attention=attention, batch_size=batch_size)
     torch.manual_seed(0)
     model = RVAFModel(config, TEXT_DIM).to(device)
-    optimizer = Lamb(model.parameters(), lr=1e-4)
-    batch = synthetic_batch(
-        batch_size, config.max_points, config.text_tokens, config.rotation_bins
-    ).to(device)
-    single = synthetic_batch(1, config.max_points, config.text_tokens, config.rotation_bins).to(
-        device
-    )
-
-    def sync() -> None:
-        if device == "cuda":
-            torch.cuda.synchronize()
-
-    def train_step() -> None:
-        model.train()
-        loss, _ = model(batch)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-
-    def timed(fn) -> float:
-        fn()  # warm-up
-        samples = []
-        for _ in range(reps):
-            sync()
-            start = time.perf_counter()
-            fn()
-            sync()
-            samples.append(time.perf_counter() - start)
-        return statistics.median(samples)
-
-    step = timed(train_step)
-    model.eval()
-    latency = timed(lambda: model.predict(single))
-    peak = (
-        torch.cuda.max_memory_allocated() / 2**20
-        if device == "cuda"
-        else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    )
+    step, latency = time_model(model, batch_size, reps, device)
+    peak = peak_mib(device)
     return {
         "preset": preset_name,
         "attention": attention,

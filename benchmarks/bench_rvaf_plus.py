@@ -17,43 +17,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import resource
-import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
+from model_timing import TEXT_DIM, median_seconds, peak_mib, time_model
 
-from rvaf_model.batch import Batch
 from rvaf_model.config import preset
 from rvaf_model.model import RVAFModel
 
-TEXT_DIM = 384  # MiniLM's width
 ENCODER_OF = {"tiny_plus": "test", "quickstart_plus": "hiera-tiny", "paper_plus": "hiera-base-plus"}
 
 
-def synthetic_batch(b: int, points: int, tokens: int, bins: int) -> Batch:
-    g = torch.Generator().manual_seed(0)
-    return Batch(
-        points=torch.rand(b, points, 3, generator=g) * 1.8 - 0.9,
-        colours=torch.rand(b, points, 3, generator=g),
-        valid=torch.ones(b, points, dtype=torch.bool),
-        text=torch.randn(b, tokens, TEXT_DIM, generator=g),
-        text_mask=torch.ones(b, tokens, dtype=torch.bool),
-        proprio=torch.rand(b, 2, generator=g),
-        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
-        rotation_bins=torch.randint(0, bins, (b, 3), generator=g),
-        gripper_open=torch.randint(0, 2, (b,), generator=g),
-        ignore_collisions=torch.randint(0, 2, (b,), generator=g),
-    )
-
-
 def measure(name: str, batch_size: int, reps: int, device: str) -> dict:
-    from pytorch_optimizer import Lamb
-
     from rvaf_model.sam2_weights import save_random_encoder
 
     config = dataclasses.replace(preset(name), batch_size=batch_size)
@@ -65,49 +43,14 @@ def measure(name: str, batch_size: int, reps: int, device: str) -> dict:
         torch.manual_seed(0)
         model = RVAFModel(config, TEXT_DIM).to(device)
     trainable = [p for p in model.parameters() if p.requires_grad]
-    optimizer = Lamb(trainable, lr=1e-4)
-    batch = synthetic_batch(
-        batch_size, config.max_points, config.text_tokens, config.rotation_bins
-    ).to(device)
-    single = synthetic_batch(1, config.max_points, config.text_tokens, config.rotation_bins).to(
-        device
-    )
-
-    def sync() -> None:
-        if device == "cuda":
-            torch.cuda.synchronize()
-
-    def train_step() -> None:
-        model.train()
-        loss, _ = model(batch)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-
-    def timed(fn) -> float:
-        fn()  # warm-up
-        samples = []
-        for _ in range(reps):
-            sync()
-            start = time.perf_counter()
-            fn()
-            sync()
-            samples.append(time.perf_counter() - start)
-        return statistics.median(samples)
-
-    step = timed(train_step)
-    model.eval()
-    latency = timed(lambda: model.predict(single))
+    step, latency = time_model(model, batch_size, reps, device)
     encoder_ms = 0.0
     if model.image_encoder is not None:  # the encoder alone, on one predict's 2 × v views
         rgb = torch.rand(2 * len(config.views), 3, config.image_size, config.image_size)
         with torch.no_grad():
-            encoder_ms = timed(lambda: model.image_encoder(rgb.to(device))) * 1e3
-    peak = (
-        torch.cuda.max_memory_allocated() / 2**20
-        if device == "cuda"
-        else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    )
+            encoder = model.image_encoder
+            encoder_ms = median_seconds(lambda: encoder(rgb.to(device)), reps, device) * 1e3
+    peak = peak_mib(device)
     return {
         "preset": name,
         "batch": batch_size,
