@@ -123,7 +123,9 @@ def bench_control_loop(seconds: float) -> None:
         while time.monotonic() < deadline:  # back and forth
             there = not there
             goal = start + offsets if there else start
-            trajectory = plan_joint_trajectory(arm.joint_state().positions, goal, robot.sim._limits)
+            trajectory = plan_joint_trajectory(
+                arm.joint_state().positions, goal, robot.sim.trajectory_limits
+            )
             arm.wait_until_done(arm.send_trajectory(trajectory), trajectory.duration + 5)
         moving = list(robot.arm.tick_periods)
         period = 1.0 / robot.backend.control_rate_hz

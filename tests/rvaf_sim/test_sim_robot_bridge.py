@@ -43,7 +43,7 @@ def arm(robot: SimRobot, endpoint: str) -> Iterator[ZenohArm]:
 
 
 def _plan(robot: SimRobot, start: np.ndarray, delta: list[float]) -> JointTrajectory:
-    return plan_joint_trajectory(start, start + np.array(delta), robot.sim._limits)
+    return plan_joint_trajectory(start, start + np.array(delta), robot.sim.trajectory_limits)
 
 
 def _speed(robot: SimRobot) -> float:

@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -42,6 +43,14 @@ class DeployRequest:
     device: str = "cpu"
 
 
+@dataclass(frozen=True)
+class RobotProcess:
+    """A simulated robot running in a child process, and the file its output goes to."""
+
+    process: subprocess.Popen
+    log: IO[str]
+
+
 @contextmanager
 def simulated_robot_process(
     task: str,
@@ -50,7 +59,7 @@ def simulated_robot_process(
     *,
     expert: bool = False,
     cameras: tuple[str, ...] | None = None,
-) -> Iterator[subprocess.Popen]:
+) -> Iterator[RobotProcess]:
     """``rvaf sim-robot`` in a child process (its own interpreter: the simulator's threads do not
     share a GIL with the controller), stopped with SIGINT on exit."""
     command = [
@@ -72,9 +81,8 @@ def simulated_robot_process(
     # Its output goes to a file (a pipe nobody reads would fill up and stall it).
     with tempfile.TemporaryFile("w+") as log:
         child = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, text=True)
-        child.log = log  # type: ignore[attr-defined]
         try:
-            yield child
+            yield RobotProcess(child, log)
         finally:
             if child.poll() is None:
                 child.send_signal(signal.SIGINT)
@@ -85,7 +93,7 @@ def simulated_robot_process(
                     child.wait()
 
 
-def connect_to_robot(arm: ZenohArm, child: subprocess.Popen | None, timeout: float) -> None:
+def connect_to_robot(arm: ZenohArm, child: RobotProcess | None, timeout: float) -> None:
     """Connect, retrying until the robot (a starting child process) publishes its state."""
     deadline = time.monotonic() + timeout
     while True:
@@ -93,11 +101,12 @@ def connect_to_robot(arm: ZenohArm, child: subprocess.Popen | None, timeout: flo
             arm.connect(timeout=2.0)
             return
         except ArmTimeoutError:
-            if child is not None and child.poll() is not None:
-                child.log.seek(0)  # type: ignore[attr-defined]
-                output = child.log.read()  # type: ignore[attr-defined]
+            if child is not None and child.process.poll() is not None:
+                child.log.seek(0)
+                output = child.log.read()
                 raise RuntimeError(
-                    f"the simulated robot exited with code {child.returncode}:\n{output[-2000:]}"
+                    f"the simulated robot exited with code {child.process.returncode}:\n"
+                    f"{output[-2000:]}"
                 ) from None
             if time.monotonic() > deadline:
                 raise

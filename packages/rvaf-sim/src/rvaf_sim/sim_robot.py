@@ -54,7 +54,7 @@ class SimArmBackend:
 
     def apply(self, positions: np.ndarray) -> None:
         with self.lock:
-            self.sim._tick(np.asarray(positions, dtype=np.float64))
+            self.sim.servo_tick(positions)
             opening = self.sim.gripper_opening()
             self._opening_speed = abs(opening - self._last_opening) * self.control_rate_hz
             self._last_opening = opening
@@ -62,10 +62,7 @@ class SimArmBackend:
     def brake(self) -> None:
         """Engage the brakes: the arm's joints stop where they are (velocities to zero)."""
         with self.lock:
-            sim = self.sim
-            sim.data.qvel[sim._arm_qvel] = 0.0
-            sim.data.ctrl[sim._arm_ctrl] = sim.data.qpos[sim._arm_qpos]
-            mujoco.mj_forward(sim.model, sim.data)
+            self.sim.brake_arm()
 
     def set_gripper(self, opening: float, force: float) -> None:
         with self.lock:

@@ -283,6 +283,23 @@ class Simulation:
         )
         return ExecutionResult(reached, position_error, orientation_error, self._collided, reason)
 
+    @property
+    def trajectory_limits(self) -> JointLimits:
+        """The joint limits ``execute`` plans with (the arm's, slowed to this config's)."""
+        return self._limits
+
+    def servo_tick(self, q_target: np.ndarray) -> None:
+        """One control period towards the joint set-point ``q_target`` (an outside controller,
+        such as the arm node behind the bridge, drives the arm through this)."""
+        self._tick(np.asarray(q_target, dtype=np.float64))
+
+    def brake_arm(self) -> None:
+        """Stop the arm where it is, as brakes would: joint velocities to zero, the servos'
+        set-point at the current position."""
+        self.data.qvel[self._arm_qvel] = 0.0
+        self.data.ctrl[self._arm_ctrl] = self.data.qpos[self._arm_qpos]
+        mujoco.mj_forward(self.model, self.data)
+
     def hold(self, seconds: float) -> None:
         """Keep the current servo targets for ``seconds`` of simulated time."""
         q = self.data.ctrl[self._arm_ctrl].copy()
