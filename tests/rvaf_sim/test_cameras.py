@@ -76,6 +76,8 @@ def test_skipping_segmentation_gives_the_same_images(scene) -> None:
     """The bridge's cheaper path (no segmentation pass, background from the far plane) must
     give the same RGB and depth as the full one."""
     sim, observation = scene
+    # The far-plane rule is only exercised where some pixel shows no geometry.
+    assert any((f.segmentation == -1).any() for f in observation.cameras.values())
     rig = sim.config.rig
     with MultiCameraRenderer(sim.model, rig.cameras, rig.width, rig.height) as renderer:
         cheap = renderer.render(sim.data, segmentation=False)
@@ -83,7 +85,6 @@ def test_skipping_segmentation_gives_the_same_images(scene) -> None:
         assert cheap[name].segmentation is None
         np.testing.assert_array_equal(cheap[name].rgb, frame.rgb)
         np.testing.assert_array_equal(cheap[name].depth, frame.depth)
-        assert (cheap[name].depth == 0).sum() > 0 or (frame.segmentation >= 0).all()
 
 
 def test_rendering_runs_headless_through_egl() -> None:

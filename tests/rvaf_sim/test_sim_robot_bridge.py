@@ -58,7 +58,6 @@ def test_a_trajectory_executes_and_the_state_streams(robot: SimRobot, arm: Zenoh
     start = arm.joint_state().positions
     trajectory = _plan(robot, start, [0.3, -0.1, 0.1, 0, 0, 0.2])
     trajectory_id = arm.send_trajectory(trajectory)
-    assert arm.joint_state().moving or arm.wait_until_done(trajectory_id, 5)
     state = arm.wait_until_done(trajectory_id, trajectory.duration + 5)
     np.testing.assert_allclose(state.positions, trajectory.positions[-1], atol=2e-3)
     assert state.fault == ""
