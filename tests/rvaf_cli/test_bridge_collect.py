@@ -163,3 +163,51 @@ def test_a_model_learns_from_bridge_recordings_like_from_sim_recordings(tmp_path
         assert curve[-10:].mean() < 0.93 * curve[:5].mean(), f"{name} did not learn: {curve}"
     ratio = curves["bridge"][-10:].mean() / curves["sim"][-10:].mean()
     assert 0.8 < ratio < 1.25, f"final loss bridge / sim = {ratio:.2f}"
+
+
+def test_real_robot_recording_keeps_and_discards_from_the_keyboard(tmp_path: Path) -> None:
+    """The teaching loop of `rvaf collect --robot robot.json`, against a simulated arm named in
+    a robot file: keep the first episode, discard the second, record a third, then quit."""
+    import time
+
+    from rvaf_cli.bridge_collect import collect_real_over_bridge
+    from rvaf_robot.bridge.session import BridgeConfig, free_loopback_endpoint
+    from rvaf_sim.scene import SCENE_BOUNDS
+    from rvaf_sim.sim_robot import SimRobot
+
+    endpoint = free_loopback_endpoint()
+    robot_file = tmp_path / "robot.json"
+    robot_file.write_text(
+        json.dumps({"robot": "sim", "endpoints": [endpoint], "cameras": ["front", "wrist"]})
+    )
+    # start, stop, keep / start, stop, discard / start, stop, (default) keep / quit
+    answers = ["", "", "k", "", "", "d", "", "", "", "q"]
+
+    def ask(prompt: str) -> str:
+        time.sleep(0.3)  # the "teacher" takes a moment between keys
+        return answers.pop(0)
+
+    with SimRobot("reach_target", 5, BridgeConfig.server(endpoint)):
+        report = collect_real_over_bridge(
+            robot_file,
+            "reach_target",
+            "reach the target",
+            3,
+            tmp_path / "data",
+            scene_bounds=SCENE_BOUNDS,
+            ask=ask,
+            echo=lambda _: None,
+        )
+    assert [(task, index) for task, index, _ in report.written] == [
+        ("reach_target", 0),
+        ("reach_target", 1),
+    ]
+    assert answers == []  # every key was read: the loop quit on "q"
+    dataset = Dataset(tmp_path / "data")
+    assert dataset.cameras == ("front", "wrist")
+    assert [index for _, index in dataset.episodes()] == [0, 1]
+    meta = json.loads(
+        (tmp_path / "data" / "episodes" / "reach_target" / "000001" / "episode.json").read_text()
+    )
+    assert meta["source"] == "real"
+    assert meta["instruction"] == "reach the target"
