@@ -128,33 +128,29 @@ def test_report_means_and_stds_over_runs() -> None:
 @pytest.mark.slow
 def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
     out = tmp_path / "ablation"
-    result = subprocess.run(
-        [
-            *RVAF,
-            "ablate",
-            "--out",
-            str(out),
-            "--tasks",
-            "pick_and_lift",
-            "--episodes",
-            "2",
-            "--seeds",
-            "1",
-            "--preset",
-            "tiny",
-            "--steps",
-            "2",
-            "--eval-episodes",
-            "1",
-            "--max-steps",
-            "1",
-            "--attention-episodes",
-            "1",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    command = [
+        *RVAF,
+        "ablate",
+        "--out",
+        str(out),
+        "--tasks",
+        "pick_and_lift",
+        "--episodes",
+        "2",
+        "--seeds",
+        "1",
+        "--preset",
+        "tiny",
+        "--steps",
+        "2",
+        "--eval-episodes",
+        "1",
+        "--max-steps",
+        "1",
+        "--attention-episodes",
+        "1",
+    ]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-3000:]
     rows = json.loads((out / "ablation.json").read_text())
     assert [r["variant"] for r in rows] == ["amp", "amp_no_cmrr", "standard"]
@@ -166,3 +162,21 @@ def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
     assert (out / "ablation.png").stat().st_size > 1000
     assert list((out / "amp" / "seed0" / "attention").glob("*.png"))
     assert "| amp_no_cmrr |" in result.stdout
+    assert "train:" in result.stderr  # the progress bar of each training
+
+    # Run again: every finished run is reused from its result.json, not trained again.
+    saved = out / "standard" / "seed0" / "result.json"
+    record = json.loads(saved.read_text())
+    record["result"]["success"] = 0.123
+    saved.write_text(json.dumps(record))
+    again = subprocess.run(command, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stderr[-3000:]
+    rows = json.loads((out / "ablation.json").read_text())
+    assert rows[2]["success_mean"] == pytest.approx(0.123)
+    assert "train:" not in again.stderr  # no progress bar of a training
+
+    # A result written under other settings is refused, not mixed into the table.
+    other = [*command[:-8], "--steps", "3", *command[-6:]]
+    refused = subprocess.run(other, capture_output=True, text=True, timeout=900)
+    assert refused.returncode != 0
+    assert "other settings" in refused.stderr

@@ -8,15 +8,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from rvaf_cli.quickstart import DEFAULT_TASKS, collect_demonstrations
+from rvaf_core.dataset_files import write_json_atomic
 
 VARIANTS = ("amp", "amp_no_cmrr", "standard")
+RESULT_FILE = "result.json"
+TRAIN_TIME_FILE = "train_time.json"
 
 
 @dataclass(frozen=True)
@@ -36,72 +38,116 @@ class AblationConfig:
 
 
 def run_ablation(config: AblationConfig) -> list[dict]:
+    """Train and evaluate every (variant, seed) run, seed by seed so that an interrupted
+    ablation has balanced rows; a run whose ``result.json`` exists (with these settings) is
+    reused, and an interrupted training resumes from its checkpoint, so the command can be
+    run again to finish."""
+    data = config.out / "data"
+    collect_demonstrations(config.tasks, config.episodes, data, config.workers, config.progress)
+    results: dict[str, list[dict]] = {variant: [] for variant in config.variants}
+    for seed in config.seeds:
+        for variant in config.variants:
+            results[variant].append(_run_once(config, data, variant, seed))
+    rows = [_row(variant, per_seed) for variant, per_seed in results.items()]
+    write_ablation(config, rows)
+    return rows
+
+
+def run_settings(config: AblationConfig, variant: str, seed: int) -> dict:
+    """What makes one run's result comparable to another's."""
+    return {
+        "variant": variant,
+        "seed": seed,
+        "tasks": list(config.tasks),
+        "episodes": config.episodes,
+        "preset": config.preset,
+        "steps": config.steps,
+        "eval_episodes": config.eval_episodes,
+        "max_steps": config.max_steps,
+        "attention_episodes": config.attention_episodes,
+    }
+
+
+class AblationSettingsError(RuntimeError):
+    """A run directory holds the result of an ablation with other settings."""
+
+
+def _run_once(config: AblationConfig, data: Path, variant: str, seed: int) -> dict:
     from rvaf_cli.attention_focus import attention_focus
     from rvaf_model.config import preset
     from rvaf_model.policy import RVAFPolicy
     from rvaf_model.training import TrainOptions, train
     from rvaf_sim.evaluation import EvalConfig, evaluate, evaluation_seeds
 
-    data = config.out / "data"
-    collect_demonstrations(config.tasks, config.episodes, data, config.workers, config.progress)
-    rows = []
-    for variant in config.variants:
-        per_seed = []
-        for seed in config.seeds:
-            run = config.out / variant / f"seed{seed}"
-            model_config = dataclasses.replace(preset(config.preset), attention=variant)
-            start = time.perf_counter()
-            train(
-                model_config,
-                TrainOptions(
-                    data=data, out=run, steps=config.steps, seed=seed, progress=config.progress
-                ),
+    run = config.out / variant / f"seed{seed}"
+    settings = run_settings(config, variant, seed)
+    done = run / RESULT_FILE
+    if done.is_file():
+        saved = json.loads(done.read_text())
+        if saved.get("settings") != settings:
+            raise AblationSettingsError(
+                f"{done} was written by an ablation with other settings "
+                f"({saved.get('settings')}); use another --out"
             )
-            train_seconds = time.perf_counter() - start
-            policy = RVAFPolicy.from_checkpoint(run / "checkpoint")
-            report = evaluate(
-                policy,
-                EvalConfig(
-                    tasks=config.tasks,
-                    episodes=config.eval_episodes,
-                    runs=1,
-                    max_steps=config.max_steps,
-                ),
-                out=run / "eval",
-                progress=config.progress,
-            )
-            focus = attention_focus(
-                policy,
-                config.tasks,
-                evaluation_seeds(config.attention_episodes),
-                figure_dir=run / "attention",
-            )
-            per_seed.append(
-                {
-                    "seed": seed,
-                    "success": report.summary()["overall"]["mean"],
-                    "per_task": {t: report.summary()[t]["mean"] for t in config.tasks},
-                    "trr": focus.trr,
-                    "tir": focus.tir,
-                    "ratio": focus.ratio,
-                    "train_seconds": train_seconds,
-                }
-            )
-        success = [s["success"] for s in per_seed]
-        rows.append(
-            {
-                "variant": variant,
-                "success_mean": float(np.mean(success)),
-                "success_std": float(np.std(success)),
-                "trr": float(np.mean([s["trr"] for s in per_seed])),
-                "tir": float(np.mean([s["tir"] for s in per_seed])),
-                "ratio": float(np.mean([s["ratio"] for s in per_seed])),
-                "train_seconds": float(np.mean([s["train_seconds"] for s in per_seed])),
-                "seeds": per_seed,
-            }
-        )
-    write_ablation(config, rows)
-    return rows
+        return saved["result"]
+    model_config = dataclasses.replace(preset(config.preset), attention=variant)
+    trained = train(
+        model_config,
+        TrainOptions(data=data, out=run, steps=config.steps, seed=seed, progress=config.progress),
+    )
+    train_seconds = _training_time(run, trained, model_config.batch_size)
+    policy = RVAFPolicy.from_checkpoint(run / "checkpoint")
+    report = evaluate(
+        policy,
+        EvalConfig(
+            tasks=config.tasks, episodes=config.eval_episodes, runs=1, max_steps=config.max_steps
+        ),
+        out=run / "eval",
+        progress=config.progress,
+    )
+    focus = attention_focus(
+        policy,
+        config.tasks,
+        evaluation_seeds(config.attention_episodes),
+        figure_dir=run / "attention",
+    )
+    summary = report.summary()
+    result = {
+        "seed": seed,
+        "success": summary["overall"]["mean"],
+        "per_task": {t: summary[t]["mean"] for t in config.tasks},
+        "trr": focus.trr,
+        "tir": focus.tir,
+        "ratio": focus.ratio,
+        "train_seconds": train_seconds,
+    }
+    write_json_atomic(done, {"settings": settings, "result": result}, "ablation run result")
+    return result
+
+
+def _training_time(run: Path, trained, batch_size: int) -> float:
+    """Seconds for the whole training, also when part of it ran before an interruption (from
+    the measured rate) or all of it did (from the time saved when it ended)."""
+    saved = run / TRAIN_TIME_FILE
+    if trained.samples_per_second > 0:
+        seconds = trained.steps * batch_size / trained.samples_per_second
+        write_json_atomic(saved, {"train_seconds": seconds}, "training time")
+        return seconds
+    return float(json.loads(saved.read_text())["train_seconds"])
+
+
+def _row(variant: str, per_seed: list[dict]) -> dict:
+    success = [s["success"] for s in per_seed]
+    return {
+        "variant": variant,
+        "success_mean": float(np.mean(success)),
+        "success_std": float(np.std(success)),
+        "trr": float(np.mean([s["trr"] for s in per_seed])),
+        "tir": float(np.mean([s["tir"] for s in per_seed])),
+        "ratio": float(np.mean([s["ratio"] for s in per_seed])),
+        "train_seconds": float(np.mean([s["train_seconds"] for s in per_seed])),
+        "seeds": per_seed,
+    }
 
 
 def ablation_markdown(config: AblationConfig, rows: list[dict]) -> str:

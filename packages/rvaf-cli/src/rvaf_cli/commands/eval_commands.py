@@ -113,8 +113,14 @@ def ablate_command(
     attention_episodes: Annotated[int, typer.Option("--attention-episodes", min=1)] = 3,
 ) -> None:
     """Table II rows 1–3 (amp, amp_no_cmrr, standard) at the same budget; writes
-    ablation.md/.json/.png under --out."""
-    from rvaf_cli.ablation import AblationConfig, ablation_markdown, run_ablation
+    ablation.md/.json/.png under --out. Run it again to finish an interrupted ablation:
+    finished runs are reused and an interrupted training resumes."""
+    from rvaf_cli.ablation import (
+        AblationConfig,
+        AblationSettingsError,
+        ablation_markdown,
+        run_ablation,
+    )
     from rvaf_cli.quickstart import DEFAULT_TASKS
 
     config = AblationConfig(
@@ -128,6 +134,10 @@ def ablate_command(
         max_steps=max_steps,
         attention_episodes=attention_episodes,
     )
-    rows = run_ablation(config)
+    try:
+        rows = run_ablation(config)
+    except AblationSettingsError as error:
+        typer.echo(f"error: {error}", err=True)
+        raise typer.Exit(code=2) from None
     typer.echo(ablation_markdown(config, rows))
     typer.echo(f"written: {out / 'ablation.md'}, {out / 'ablation.json'}, {out / 'ablation.png'}")
