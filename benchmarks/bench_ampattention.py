@@ -2,8 +2,10 @@
 
 Compares, at the same width and head width and in one run:
 
-* ``amp``:       ``AmpAttention(variant="amp")``, the paper's layer with its CMRR term;
-* ``amp+split``: the same with ``sdpa_strategy="split_value"`` (less memory, more time);
+* ``amp``:       ``AmpAttention(variant="amp")``, the paper's layer with its CMRR term, on its
+  default fast path (on the CPU the shared-softmax kernel, ``shared_softmax.py``);
+* ``amp+pad``:   the same through SDPA with q and k zero-padded (``sdpa_strategy="pad_qk"``);
+* ``amp+split``: the same through SDPA with the value split (``sdpa_strategy="split_value"``);
 * ``amp_no_cmrr``: the differential layer without the CMRR term;
 * ``standard``:  ``AmpAttention(variant="standard")``, plain attention through the same code;
 * ``nn.MHA``:    ``torch.nn.MultiheadAttention`` (batch first, bias-free).
@@ -53,8 +55,10 @@ SIZES = {
     # The paper's size: width 512, 8 heads of 64, 3 views × 16×16 patches + 77 CLIP tokens.
     "paper": BenchSize("paper", 512, 8, 3 * 256 + 77, 2, "3×256 + 77 tokens, width 512"),
 }
-# "amp+split" is the "amp" layer with sdpa_strategy="split_value": less memory, more time.
-LAYERS = ("amp", "amp+split", "amp_no_cmrr", "standard", "nn.MHA")
+# "amp+pad" and "amp+split" are the "amp" layer through SDPA (sdpa_strategy "pad_qk" and
+# "split_value") instead of the default kernel.
+LAYERS = ("amp", "amp+pad", "amp+split", "amp_no_cmrr", "standard", "nn.MHA")
+STRATEGIES = {"": "auto", "pad": "pad_qk", "split": "split_value"}
 
 
 def build_layer(kind: str, size: BenchSize, device: str) -> nn.Module:
@@ -69,7 +73,7 @@ def build_layer(kind: str, size: BenchSize, device: str) -> nn.Module:
         pairs,
         depth=2,
         variant=variant,
-        sdpa_strategy="split_value" if strategy == "split" else "pad_qk",
+        sdpa_strategy=STRATEGIES[strategy],
     ).to(device)
 
 

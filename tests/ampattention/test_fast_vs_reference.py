@@ -1,4 +1,5 @@
-"""The fused SDPA path and the explicit-softmax reference path compute the same layer."""
+"""The fast paths (the shared-softmax kernel, SDPA) and the explicit-softmax reference path
+compute the same layer."""
 
 from __future__ import annotations
 
@@ -10,7 +11,10 @@ from ampattention import VARIANTS, AmpAttention
 DIM, PAIRS = 32, 2
 
 
-def _pair(variant: str, strategy: str = "pad_qk", kdim: int | None = None):
+FAST_PATHS = ["shared_softmax", "pad_qk", "full_value", "split_value"]
+
+
+def _pair(variant: str, strategy: str = "auto", kdim: int | None = None):
     torch.manual_seed(0)
     fast = AmpAttention(
         DIM, PAIRS, depth=3, variant=variant, kdim=kdim, vdim=kdim, sdpa_strategy=strategy
@@ -54,7 +58,7 @@ CASES = _cases()
 
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("case", sorted(CASES))
-@pytest.mark.parametrize("strategy", ["pad_qk", "full_value", "split_value"])
+@pytest.mark.parametrize("strategy", FAST_PATHS)
 def test_outputs_and_gradients_match(variant: str, case: str, strategy: str) -> None:
     fast, ref = _pair(variant, strategy)
     kwargs = CASES[case]
@@ -72,13 +76,22 @@ def test_outputs_and_gradients_match(variant: str, case: str, strategy: str) -> 
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_cmrr_term_matches(case: str) -> None:
-    fast, ref = _pair("amp")
-    fast(**CASES[case])
-    ref(**CASES[case])
+@pytest.mark.parametrize("strategy", FAST_PATHS)
+def test_cmrr_term_and_its_gradients_match(case: str, strategy: str) -> None:
+    fast, ref = _pair("amp", strategy)
+    out_fast, out_ref = fast(**CASES[case]), ref(**CASES[case])
     assert fast.last_cmrr is not None
     assert ref.last_cmrr is not None
     torch.testing.assert_close(fast.last_cmrr, ref.last_cmrr, atol=1e-6, rtol=1e-5)
+    assert ref.last_cmrr > 0  # the hinge is active, so the common mode's gradient is tested
+    weight = torch.randn_like(out_fast)
+    loss_fast = (out_fast * weight).sum() + 10.0 * fast.last_cmrr
+    loss_ref = (out_ref * weight).sum() + 10.0 * ref.last_cmrr
+    params_fast = dict(fast.named_parameters())
+    grads_fast = torch.autograd.grad(loss_fast, list(params_fast.values()))
+    grads_ref = torch.autograd.grad(loss_ref, list(dict(ref.named_parameters()).values()))
+    for name, g_fast, g_ref in zip(params_fast, grads_fast, grads_ref, strict=True):
+        torch.testing.assert_close(g_fast, g_ref, atol=1e-5, rtol=1e-4, msg=name)
 
 
 def test_context_of_another_width() -> None:

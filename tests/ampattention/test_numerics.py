@@ -83,15 +83,20 @@ def test_bfloat16_on_cpu_runs_close_to_float32(implementation: str) -> None:
 
 
 @pytest.mark.slow
-def test_torch_compile_runs_and_agrees() -> None:
+# The CPU kernel runs eagerly inside compiled code (a graph break); when Dynamo resumes after
+# it, it inspects the returned tensors' .grad, which torch warns about for non-leaf tensors.
+@pytest.mark.filterwarnings("ignore:The .grad attribute of a Tensor that is not a leaf")
+@pytest.mark.parametrize("strategy", ["auto", "pad_qk"])
+def test_torch_compile_runs_and_agrees(strategy: str) -> None:
     torch.manual_seed(0)
-    layer = AmpAttention(32, 2)
+    layer = AmpAttention(32, 2, sdpa_strategy=strategy)
     compiled = torch.compile(layer)
     x = torch.randn(2, 9, 32)
     out = compiled(x)
     torch.testing.assert_close(out, layer(x), atol=1e-5, rtol=1e-5)
     (out.sum() + cmrr_loss(compiled)).backward()
     assert layer.q_proj.weight.grad is not None
+    assert layer.lambda_q1.grad is not None
 
 
 @pytest.mark.gpu

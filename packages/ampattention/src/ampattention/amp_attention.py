@@ -36,11 +36,17 @@ from ampattention.attend import (
     standard_attention_sdpa,
 )
 from ampattention.cmrr import CmrrRecorder, cmrr_hinge
+from ampattention.shared_softmax import differential_pairs_shared_softmax
 from ampattention.lambda_schedule import differential_lambda, lambda_init_for_depth
 from ampattention.masks import combine_masks, query_validity
 
 Variant = Literal["amp", "amp_no_cmrr", "standard"]
 Implementation = Literal["sdpa", "reference"]
+# How the fast path computes differential attention: "shared_softmax" is this package's kernel
+# (each softmax once for the full-width value; see shared_softmax.py), the others feed SDPA
+# (see attend.py); "auto" takes the kernel on the CPU and "pad_qk" elsewhere.
+FastPath = Literal["auto", "shared_softmax", "pad_qk", "full_value", "split_value"]
+FAST_PATHS: tuple[str, ...] = ("auto", "shared_softmax", "pad_qk", "full_value", "split_value")
 VARIANTS: tuple[str, ...] = ("amp", "amp_no_cmrr", "standard")
 
 
@@ -62,7 +68,10 @@ class AmpAttention(CmrrRecorder, nn.Module):
         kdim, vdim: width of the context that keys and values are computed from (default d).
         lambda_init: override of the depth schedule.
         implementation: ``"sdpa"`` (fused fast path) or ``"reference"`` (explicit softmax).
-        sdpa_strategy: how the fused path feeds the kernel; see ``attend.py``.
+        sdpa_strategy: how the fast path computes the differential maps: ``"auto"`` (the
+            shared-softmax kernel on the CPU, SDPA with ``"pad_qk"`` elsewhere),
+            ``"shared_softmax"`` (see ``shared_softmax.py``), or an SDPA strategy of
+            ``attend.py``. With dropout the fast path is always SDPA.
     """
 
     def __init__(
@@ -78,7 +87,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
         vdim: int | None = None,
         lambda_init: float | None = None,
         implementation: Implementation = "sdpa",
-        sdpa_strategy: SdpaStrategy = "pad_qk",
+        sdpa_strategy: FastPath = "auto",
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -96,11 +105,8 @@ class AmpAttention(CmrrRecorder, nn.Module):
             raise ValueError(
                 f"implementation must be 'sdpa' or 'reference', got {implementation!r}"
             )
-        if sdpa_strategy not in ("pad_qk", "full_value", "split_value"):
-            raise ValueError(
-                "sdpa_strategy must be 'pad_qk', 'full_value' or 'split_value', "
-                f"got {sdpa_strategy!r}"
-            )
+        if sdpa_strategy not in FAST_PATHS:
+            raise ValueError(f"sdpa_strategy must be one of {FAST_PATHS}, got {sdpa_strategy!r}")
         factory = {"device": device, "dtype": dtype}
         self.dim = dim
         self.heads = heads
@@ -109,7 +115,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
         self.variant: Variant = variant
         self.dropout = dropout
         self.implementation: Implementation = implementation
-        self.sdpa_strategy: SdpaStrategy = sdpa_strategy
+        self.sdpa_strategy: FastPath = sdpa_strategy
         self.lambda_init = lambda_init_for_depth(depth) if lambda_init is None else lambda_init
 
         self.q_proj = nn.Linear(dim, dim, bias=bias, **factory)
@@ -219,10 +225,11 @@ class AmpAttention(CmrrRecorder, nn.Module):
         dropout_p = self.dropout if self.training else 0.0
         use_reference = self.implementation == "reference" or need_weights
 
-        q = self.q_proj(query).view(b, n, g, e).transpose(1, 2)  # (b, g, n, e)
-        k = self.k_proj(key).view(b, m, g, e).transpose(1, 2)  # (b, g, m, e)
+        q = self.q_proj(query).view(b, n, g, e)  # token-major (b, n, g, e)
+        k = self.k_proj(key).view(b, m, g, e)  # (b, m, g, e)
 
         if self.variant == "standard":
+            q, k = q.transpose(1, 2), k.transpose(1, 2)  # (b, g, n|m, e)
             v = self.v_proj(value).view(b, m, g, e).transpose(1, 2)  # (b, g, m, e)
             weights = None
             if use_reference:
@@ -237,42 +244,67 @@ class AmpAttention(CmrrRecorder, nn.Module):
             self.last_cmrr = None
             return self.out_proj(merged), weights
 
-        v = self.v_proj(value).view(b, m, self.heads, 2 * e).transpose(1, 2)  # (b, h, m, 2e)
+        v = self.v_proj(value).view(b, m, self.heads, 2 * e)  # (b, m, h, 2e)
+        lam = self.current_lambda()
+        record_cmrr = self.variant == "amp" and torch.is_grad_enabled()
         probs = None
-        if use_reference:
-            maps_out, probs = differential_maps_reference(
-                q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
-            )
+        if not use_reference and self._shared_softmax_applies(query, dropout_p):
+            differential, common_mode = differential_pairs_shared_softmax(
+                q, k, v, lam, mask=mask, is_causal=only_causal, common_mode=record_cmrr
+            )  # (b, n, h, 2e) each
         else:
-            maps_out = differential_maps_sdpa(
-                q,
-                k,
-                v,
-                mask=mask,
-                is_causal=only_causal,
-                dropout_p=dropout_p,
-                strategy=self.sdpa_strategy,
-            )
-        lam = self.current_lambda().to(maps_out.dtype)
-        a2, a1 = maps_out.unbind(dim=2)  # (b, h, n, 2e) each; one backward op, not two
-        differential = a2 - lam * a1  # (b, h, n, 2e)
+            q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)  # pair-major
+            if use_reference:
+                maps_out, probs = differential_maps_reference(
+                    q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
+                )
+            else:
+                maps_out = differential_maps_sdpa(
+                    q,
+                    k,
+                    v,
+                    mask=mask,
+                    is_causal=only_causal,
+                    dropout_p=dropout_p,
+                    strategy=self._sdpa_fallback(),
+                )
+            a2, a1 = maps_out.transpose(1, 3).unbind(dim=2)  # (b, n, h, 2e) each
+            differential = a2 - lam.to(maps_out.dtype) * a1
+            common_mode = 0.5 * (a1 + a2) if record_cmrr else None
 
-        if self.variant == "amp" and torch.is_grad_enabled():
-            common_mode = 0.5 * (a1 + a2)
+        if common_mode is not None:
             self.last_cmrr = cmrr_hinge(
-                differential, common_mode, query_validity(key_padding_mask, self_attention)
+                differential.transpose(1, 2),  # (b, h, n, 2e) views
+                common_mode.transpose(1, 2),
+                query_validity(key_padding_mask, self_attention),
             )
         else:
             self.last_cmrr = None
 
         # The norm runs in its weight's dtype (float32 under autocast), then casts back.
         normed = self.subln(differential.to(self.subln.weight.dtype)).to(differential.dtype)
-        heads_out = normed * (1.0 - self.lambda_init)  # (b, h, n, 2e)
-        merged = heads_out.transpose(1, 2).reshape(b, n, self.dim)  # (b, n, d)
+        heads_out = normed * (1.0 - self.lambda_init)  # (b, n, h, 2e)
+        merged = heads_out.reshape(b, n, self.dim)  # (b, n, d)
         weights = None
         if need_weights and probs is not None:
             weights = probs[:, :, 0] - lam.to(probs.dtype) * probs[:, :, 1]  # (b, h, n, m)
         return self.out_proj(merged), weights
+
+    def _shared_softmax_applies(self, query: torch.Tensor, dropout_p: float) -> bool:
+        """Whether the fast path is the shared-softmax kernel (``shared_softmax.py``): asked
+        for, or chosen by ``"auto"`` on the CPU; never with dropout on the maps, which it does
+        not implement."""
+        if dropout_p > 0.0:
+            return False
+        if self.sdpa_strategy == "shared_softmax":
+            return True
+        return self.sdpa_strategy == "auto" and query.device.type == "cpu"
+
+    def _sdpa_fallback(self) -> SdpaStrategy:
+        """The SDPA strategy where the shared-softmax kernel does not apply."""
+        if self.sdpa_strategy in ("auto", "shared_softmax"):
+            return "pad_qk"
+        return self.sdpa_strategy
 
     def _compute_dtype(self, query: torch.Tensor) -> torch.dtype:
         """dtype that projections produce under autocast (the mask must match it for SDPA)."""
