@@ -6,7 +6,9 @@ import pytest
 import torch
 
 from ampattention.attend import differential_maps_reference
-from ampattention.shared_softmax import Blocks, differential_pairs_shared_softmax
+from ampattention.cmrr import cmrr_hinge
+from ampattention.shared_softmax import differential_pairs_shared_softmax
+from ampattention.shared_softmax_blocks import Blocks
 
 B, H, N, M, E = 3, 3, 37, 29, 8
 
@@ -40,17 +42,29 @@ def _masks(n: int, m: int) -> dict[str, torch.Tensor | None]:
     }
 
 
-def _check(q, k, v, lam, mask=None, is_causal=False, block_rows=None, atol=1e-10):
+def _check(q, k, v, lam, mask=None, is_causal=False, block_rows=None, weights=None, atol=1e-10):
+    """Outputs, CMRR term and every gradient against the reference (through both outputs)."""
     d_ref, c_ref = _reference(q, k, v, lam, mask, is_causal)
-    d, c = differential_pairs_shared_softmax(
-        q, k, v, lam, mask=mask, is_causal=is_causal, block_rows=block_rows
+    term_ref = cmrr_hinge(d_ref.transpose(1, 2), c_ref.transpose(1, 2), weights)
+    d, term = differential_pairs_shared_softmax(
+        q,
+        k,
+        v,
+        lam,
+        mask=mask,
+        is_causal=is_causal,
+        cmrr=True,
+        query_weights=weights,
+        block_rows=block_rows,
     )
     torch.testing.assert_close(d, d_ref, atol=atol, rtol=atol)
-    torch.testing.assert_close(c, c_ref, atol=atol, rtol=atol)
-    w_d, w_c = torch.randn_like(d), torch.randn_like(c)
+    torch.testing.assert_close(term, term_ref, atol=atol, rtol=atol)
+    if lam > -0.5:  # (with λ near −1, D = A2 + A1 ≈ 2C outweighs C and the hinge is 0)
+        assert term_ref > 0  # the hinge is active somewhere: its gradient is tested
+    w_d = torch.randn_like(d)
     inputs = (q, k, v, lam)
-    expected = torch.autograd.grad((d_ref * w_d).sum() + (c_ref * w_c).sum(), inputs)
-    got = torch.autograd.grad((d * w_d).sum() + (c * w_c).sum(), inputs)
+    expected = torch.autograd.grad((d_ref * w_d).sum() + 3.0 * term_ref, inputs)
+    got = torch.autograd.grad((d * w_d).sum() + 3.0 * term, inputs)
     for name, g_got, g_expected in zip("qkvλ", got, expected, strict=True):
         torch.testing.assert_close(g_got, g_expected, atol=atol, rtol=atol, msg=name)
 
@@ -70,11 +84,17 @@ def test_causal_matches_the_reference(block_rows: int | None) -> None:
     _check(q, k, v, lam, is_causal=True, block_rows=block_rows)
 
 
-def test_lambda_near_minus_one_keeps_the_first_map() -> None:
-    """Rebuilding A1 divides by 1 + λ; near λ = −1 the kernel keeps A1 instead (at λ = −1
-    exactly, rebuilding would divide by zero)."""
-    q, k, v, lam = _inputs(lam=-1.0)
-    _check(q, k, v, lam, block_rows=7)
+@pytest.mark.parametrize("lam", [-1.0, 0.0, 0.8, 1.7])
+def test_any_lambda(lam: float) -> None:
+    q, k, v, lam_tensor = _inputs(lam=lam)
+    _check(q, k, v, lam_tensor, block_rows=7)
+
+
+def test_query_weights_leave_padded_rows_out_of_the_cmrr_term() -> None:
+    q, k, v, lam = _inputs()
+    weights = torch.ones(B, N, dtype=torch.float64)
+    weights[0, -5:] = 0.0
+    _check(q, k, v, lam, weights=weights)
 
 
 def test_gradcheck_on_a_tiny_case() -> None:
@@ -84,28 +104,35 @@ def test_gradcheck_on_a_tiny_case() -> None:
     v = torch.randn(1, 7, 1, 8, generator=g, dtype=torch.float64, requires_grad=True)
     lam = torch.tensor(0.3, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(
-        lambda *x: differential_pairs_shared_softmax(*x, block_rows=4), (q, k, v, lam)
+        lambda *x: differential_pairs_shared_softmax(*x, cmrr=True, block_rows=4), (q, k, v, lam)
     )
 
 
-def test_without_common_mode_returns_none_and_the_same_differential() -> None:
+def test_without_cmrr_the_term_is_none_and_the_differential_the_same() -> None:
     q, k, v, lam = _inputs()
     d_ref, _ = _reference(q, k, v, lam)
-    d, c = differential_pairs_shared_softmax(q, k, v, lam, common_mode=False)
-    assert c is None
+    d, term = differential_pairs_shared_softmax(q, k, v, lam)
+    assert term is None
     torch.testing.assert_close(d, d_ref)
+    w = torch.randn_like(d)
+    expected = torch.autograd.grad((d_ref * w).sum(), (q, k, v, lam))
+    got = torch.autograd.grad((d * w).sum(), (q, k, v, lam))
+    for g_got, g_expected in zip(got, expected, strict=True):
+        torch.testing.assert_close(g_got, g_expected)
 
 
 def test_bfloat16_runs_in_float32_and_returns_bfloat16() -> None:
     q, k, v, lam = _inputs(dtype=torch.float32)
-    d_ref, c_ref = _reference(q, k, v, lam)
-    d, c = differential_pairs_shared_softmax(
-        q.bfloat16(), k.bfloat16(), v.bfloat16(), lam, block_rows=8
+    d_ref, _ = _reference(q, k, v, lam)
+    d, term = differential_pairs_shared_softmax(
+        q.bfloat16(), k.bfloat16(), v.bfloat16(), lam, cmrr=True, block_rows=8
     )
-    assert d.dtype == c.dtype == torch.bfloat16
+    assert d.dtype == torch.bfloat16
+    assert term.dtype == torch.float32
     torch.testing.assert_close(d.float(), d_ref, atol=0.05, rtol=0.05)
-    (d.float().sum() + c.float().sum()).backward()
-    assert q.grad is not None and q.grad.dtype == torch.float32
+    (d.float().sum() + term).backward()
+    assert q.grad is not None
+    assert q.grad.dtype == torch.float32
 
 
 def test_mismatched_pairs_are_refused() -> None:
@@ -116,9 +143,13 @@ def test_mismatched_pairs_are_refused() -> None:
 
 def test_blocks_take_rows_first_then_pairs_then_batch() -> None:
     long = Blocks.plan(batch=2, pairs=4, queries=845, keys=845)
-    assert long.batch == 1 and long.pairs == 1 and 16 <= long.rows < 845
+    assert long.batch == 1
+    assert long.pairs == 1
+    assert 16 <= long.rows < 845
     short = Blocks.plan(batch=8, pairs=2, queries=208, keys=208)
-    assert short.rows == 208 and short.pairs == 2 and short.batch > 1
+    assert short.rows == 208
+    assert short.pairs == 2
+    assert short.batch > 1
     cells = [
         (b, h, r)
         for bs, hs, rows in short.slices(8, 2, 208)
@@ -128,3 +159,34 @@ def test_blocks_take_rows_first_then_pairs_then_batch() -> None:
         for r in range(row_slice.start, row_slice.stop)
     ]
     assert sorted(cells) == [(b, h, r) for b in range(8) for h in range(2) for r in range(208)]
+
+
+@pytest.mark.parametrize("block_rows", [None, 6])
+def test_the_head_norm_inside_matches_rms_norm_after(block_rows: int | None) -> None:
+    """With ``norm_weight`` the kernel returns RMSNorm(D)·w·s; its gradients, the norm weight's
+    included, match those of torch's RMSNorm applied to the reference."""
+    q, k, v, lam = _inputs()
+    g = torch.Generator().manual_seed(3)
+    weight = (1.0 + 0.1 * torch.randn(2 * E, generator=g, dtype=torch.float64)).requires_grad_()
+    scale = 0.37
+    d_ref, c_ref = _reference(q, k, v, lam)
+    heads_ref = torch.nn.functional.rms_norm(d_ref, (2 * E,), weight, eps=1e-5) * scale
+    term_ref = cmrr_hinge(d_ref.transpose(1, 2), c_ref.transpose(1, 2))
+    heads, term = differential_pairs_shared_softmax(
+        q,
+        k,
+        v,
+        lam,
+        cmrr=True,
+        norm_weight=weight,
+        norm_eps=1e-5,
+        output_scale=scale,
+        block_rows=block_rows,
+    )
+    torch.testing.assert_close(heads, heads_ref)
+    w = torch.randn_like(heads)
+    inputs = (q, k, v, lam, weight)
+    expected = torch.autograd.grad((heads_ref * w).sum() + 2.0 * term_ref, inputs)
+    got = torch.autograd.grad((heads * w).sum() + 2.0 * term, inputs)
+    for name, g_got, g_expected in zip(["q", "k", "v", "λ", "w"], got, expected, strict=True):
+        torch.testing.assert_close(g_got, g_expected, msg=name)

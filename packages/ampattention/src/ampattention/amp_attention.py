@@ -36,9 +36,9 @@ from ampattention.attend import (
     standard_attention_sdpa,
 )
 from ampattention.cmrr import CmrrRecorder, cmrr_hinge
-from ampattention.shared_softmax import differential_pairs_shared_softmax
 from ampattention.lambda_schedule import differential_lambda, lambda_init_for_depth
 from ampattention.masks import combine_masks, query_validity
+from ampattention.shared_softmax import differential_pairs_shared_softmax
 
 Variant = Literal["amp", "amp_no_cmrr", "standard"]
 Implementation = Literal["sdpa", "reference"]
@@ -248,38 +248,49 @@ class AmpAttention(CmrrRecorder, nn.Module):
         lam = self.current_lambda()
         record_cmrr = self.variant == "amp" and torch.is_grad_enabled()
         probs = None
+        query_weights = query_validity(key_padding_mask, self_attention) if record_cmrr else None
         if not use_reference and self._shared_softmax_applies(query, dropout_p):
-            differential, common_mode = differential_pairs_shared_softmax(
-                q, k, v, lam, mask=mask, is_causal=only_causal, common_mode=record_cmrr
-            )  # (b, n, h, 2e) each
+            # One kernel for the maps, D = A2 − λ·A1, the CMRR term and the head's RMSNorm.
+            heads_out, self.last_cmrr = differential_pairs_shared_softmax(
+                q,
+                k,
+                v,
+                lam,
+                mask=mask,
+                is_causal=only_causal,
+                cmrr=record_cmrr,
+                query_weights=query_weights,
+                norm_weight=self.subln.weight,
+                norm_eps=self._norm_eps(),
+                output_scale=1.0 - self.lambda_init,
+            )  # (b, n, h, 2e)
+            del q, k, v  # the kernel keeps copies of its own
+            return self.out_proj(heads_out.reshape(b, n, self.dim)), None
+        q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)  # pair-major
+        if use_reference:
+            maps_out, probs = differential_maps_reference(
+                q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
+            )
         else:
-            q, k, v = q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)  # pair-major
-            if use_reference:
-                maps_out, probs = differential_maps_reference(
-                    q, k, v, mask=mask, is_causal=only_causal, dropout_p=dropout_p
-                )
-            else:
-                maps_out = differential_maps_sdpa(
-                    q,
-                    k,
-                    v,
-                    mask=mask,
-                    is_causal=only_causal,
-                    dropout_p=dropout_p,
-                    strategy=self._sdpa_fallback(),
-                )
-            a2, a1 = maps_out.transpose(1, 3).unbind(dim=2)  # (b, n, h, 2e) each
-            differential = a2 - lam.to(maps_out.dtype) * a1
-            common_mode = 0.5 * (a1 + a2) if record_cmrr else None
-
-        if common_mode is not None:
+            maps_out = differential_maps_sdpa(
+                q,
+                k,
+                v,
+                mask=mask,
+                is_causal=only_causal,
+                dropout_p=dropout_p,
+                strategy=self._sdpa_fallback(),
+            )
+        a2, a1 = maps_out.transpose(1, 3).unbind(dim=2)  # (b, n, h, 2e) each
+        differential = a2 - lam.to(maps_out.dtype) * a1
+        self.last_cmrr = None
+        if record_cmrr:
+            common_mode = 0.5 * (a1 + a2)
             self.last_cmrr = cmrr_hinge(
                 differential.transpose(1, 2),  # (b, h, n, 2e) views
                 common_mode.transpose(1, 2),
-                query_validity(key_padding_mask, self_attention),
+                query_weights,
             )
-        else:
-            self.last_cmrr = None
 
         # The norm runs in its weight's dtype (float32 under autocast), then casts back.
         normed = self.subln(differential.to(self.subln.weight.dtype)).to(differential.dtype)
@@ -299,6 +310,10 @@ class AmpAttention(CmrrRecorder, nn.Module):
         if self.sdpa_strategy == "shared_softmax":
             return True
         return self.sdpa_strategy == "auto" and query.device.type == "cpu"
+
+    def _norm_eps(self) -> float:
+        eps = self.subln.eps
+        return float(torch.finfo(self.subln.weight.dtype).eps if eps is None else eps)
 
     def _sdpa_fallback(self) -> SdpaStrategy:
         """The SDPA strategy where the shared-softmax kernel does not apply."""

@@ -32,10 +32,17 @@ def cmrr_hinge(
     precision = at_least_float32(differential.dtype)
     diff_norm = torch.linalg.vector_norm(differential.to(precision), dim=-1)  # (b, h, n)
     cm_norm = torch.linalg.vector_norm(common_mode.to(precision), dim=-1)  # (b, h, n)
+    return cmrr_hinge_from_norms(diff_norm, cm_norm, query_weights)
+
+
+def cmrr_hinge_from_norms(
+    diff_norm: torch.Tensor, cm_norm: torch.Tensor, query_weights: torch.Tensor | None
+) -> torch.Tensor:
+    """The hinge of :func:`cmrr_hinge` from the norms ‖A_diff‖, ‖A_cm‖ (b, h, n)."""
     hinge = torch.relu(torch.log1p(cm_norm) - torch.log1p(diff_norm))  # (b, h, n)
     if query_weights is None:
         return hinge.mean()
-    weights = query_weights.to(precision)[:, None, :].expand_as(hinge)  # (b, h, n)
+    weights = query_weights.to(hinge.dtype)[:, None, :].expand_as(hinge)  # (b, h, n)
     return (hinge * weights).sum() / weights.sum().clamp_min(1.0)
 
 
