@@ -141,24 +141,20 @@ def test_mismatched_pairs_are_refused() -> None:
         differential_pairs_shared_softmax(q, k, v[:, :, :2], lam)
 
 
-def test_blocks_take_rows_first_then_pairs_then_batch() -> None:
-    long = Blocks.plan(batch=2, pairs=4, queries=845, keys=845)
-    assert long.batch == 1
+def test_blocks_take_rows_first_then_pairs_and_cover_everything_once() -> None:
+    long = Blocks.plan(pairs=8, queries=845, keys=845)
     assert long.pairs == 1
     assert 16 <= long.rows < 845
-    short = Blocks.plan(batch=8, pairs=2, queries=208, keys=208)
+    rows = [len(block) for block in torch.arange(845).split(long.rows)]
+    assert max(rows) - min(rows) <= long.rows // 2  # balanced: no sliver of a last block
+    short = Blocks.plan(pairs=16, queries=208, keys=208)
     assert short.rows == 208
-    assert short.pairs == 2
-    assert short.batch > 1
-    cells = [
-        (b, h, r)
-        for bs, hs, rows in short.slices(8, 2, 208)
-        for b in range(bs.start, bs.stop)
-        for h in range(hs.start, hs.stop)
-        for row_slice in rows
-        for r in range(row_slice.start, row_slice.stop)
-    ]
-    assert sorted(cells) == [(b, h, r) for b in range(8) for h in range(2) for r in range(208)]
+    assert short.pairs > 1
+    cells = torch.zeros(16, 208, dtype=torch.int64)
+    for pair_block in short.pair_splits(cells):
+        for row_block in short.row_splits(pair_block, dim=1):
+            row_block += 1
+    assert bool((cells == 1).all())
 
 
 @pytest.mark.parametrize("block_rows", [None, 6])
@@ -190,3 +186,18 @@ def test_the_head_norm_inside_matches_rms_norm_after(block_rows: int | None) -> 
     got = torch.autograd.grad((heads * w).sum() + 2.0 * term, inputs)
     for name, g_got, g_expected in zip(["q", "k", "v", "λ", "w"], got, expected, strict=True):
         torch.testing.assert_close(g_got, g_expected, msg=name)
+
+
+@pytest.mark.parametrize("pairs_per_block", [1, 2])
+def test_blocks_of_few_pairs_within_and_across_batch_elements(
+    pairs_per_block: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Blocks of one pair use views of the token-major tensors; blocks of two pairs (3 pairs a
+    batch element) sometimes straddle two batch elements and are gathered and scattered."""
+    import ampattention.shared_softmax_blocks as blocks_module
+
+    monkeypatch.setattr(blocks_module, "BLOCK_ELEMENTS", pairs_per_block * 2 * M * 16)
+    plan = Blocks.plan(pairs=B * H, queries=N, keys=M, rows=16)
+    assert plan.pairs == pairs_per_block
+    q, k, v, lam = _inputs()
+    _check(q, k, v, lam, mask=_masks(N, M)["per_map"], block_rows=16)

@@ -32,7 +32,13 @@ import torch
 
 from ampattention.cmrr import cmrr_hinge_from_norms
 from ampattention.precision import at_least_float32
-from ampattention.shared_softmax_blocks import Blocks, block_scores, mask_as_pairs, pair_major
+from ampattention.shared_softmax_blocks import (
+    Blocks,
+    TokenMajorPairs,
+    block_scores,
+    mask_per_pair,
+    pairs_first,
+)
 
 
 def _flat_rows(x: torch.Tensor) -> torch.Tensor:
@@ -72,6 +78,7 @@ class _Settings:
     lam: float
     is_causal: bool
     blocks: Blocks
+    batch: int
     out_dtype: torch.dtype
     with_cmrr: bool
     with_norm: bool
@@ -79,10 +86,18 @@ class _Settings:
     output_scale: float
 
 
+def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2) -> list:
+    """Row-block views of a pair block's tensor; a tensor broadcast along rows (or None) is
+    repeated."""
+    if x is None or x.shape[dim] == 1:
+        return [x] * count
+    return list(blocks.row_splits(x, dim))
+
+
 class _SharedSoftmaxPairs(torch.autograd.Function):
     """Inputs are token-major, as projections make them: q (b, n, h, 2, e), k (b, m, h, 2, e),
-    v (b, m, h, f). Inside, q, k and v are copied once to pair-major layout (q pre-scaled by
-    1/√e), so that every block is a view of them."""
+    v (b, m, h, f). Inside, they are copied once to pair-major layout, q (P, 2, n, e) pre-scaled
+    by 1/√e, k (P, 2, m, e), v (P, m, f), so that every block is a view."""
 
     @staticmethod
     def forward(ctx, q, k, v, lam, norm_weight, mask, query_weights, settings):
@@ -96,55 +111,78 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
     def _forward(ctx, q, k, v, lam, norm_weight, mask, query_weights, settings: _Settings):
         precision = at_least_float32(q.dtype)
         b, n, h, _, e = q.shape
-        f = v.shape[3]
-        q = pair_major(q.to(precision), e**-0.5)  # (b, h, 2, n, e), scaled
-        k = pair_major(k.to(precision))  # (b, h, 2, m, e)
-        v = v.to(precision).transpose(1, 2).contiguous()  # (b, h, m, f)
-        mask = mask_as_pairs(mask, precision)
-        lam = settings.lam
+        m, f = v.shape[1], v.shape[3]
+        pairs = b * h
+        q = pairs_first(q.to(precision), e**-0.5)  # (P, 2, n, e), scaled
+        k = pairs_first(k.to(precision))  # (P, 2, m, e)
+        v = v.to(precision).transpose(1, 2).reshape(pairs, m, f)  # (P, m, f), a copy
+        mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
+        lam, blocks = settings.lam, settings.blocks
         scaled_weight = None
         if settings.with_norm:
             scaled_weight = norm_weight.detach().to(precision) * settings.output_scale
 
-        per_map = torch.empty(b, h, 2, n, f, dtype=precision, device=q.device)  # A2, A1
-        neg_log_sum_exp = torch.empty(b, h, 2, n, 1, dtype=precision, device=q.device)
+        per_map = torch.empty(pairs, 2, n, f, dtype=precision, device=q.device)  # A2, A1
+        neg_log_sum_exp = torch.empty(pairs, 2, n, 1, dtype=precision, device=q.device)
         heads = torch.empty(b, n, h, f, dtype=precision, device=q.device)
-        diff_norm = torch.empty(b, h, n, dtype=precision, device=q.device)
+        token_major = TokenMajorPairs(h)
+        diff_norm = torch.empty(pairs, n, dtype=precision, device=q.device)
         cm_norm = torch.empty_like(diff_norm)
-        inv_rms = torch.empty(b, h, n, 1, dtype=precision, device=q.device)
-        for bs, hs, row_slices in settings.blocks.slices(b, h, n):
-            k_t = k[bs, hs].transpose(-1, -2)  # (b', h', 2, e, m), a view
-            v_block = v[bs, hs]  # (b', h', m, f)
-            for rows in row_slices:
-                r = rows.stop - rows.start
-                scores = block_scores(
-                    q[bs, hs, :, rows], k_t, mask, settings.is_causal, (bs, hs, rows)
-                )
-                row_max = scores.amax(dim=-1, keepdim=True)  # (b', h', 2, r, 1)
+        inv_rms = torch.empty(pairs, n, 1, dtype=precision, device=q.device)
+        pair_blocks = zip(
+            *(
+                blocks.pair_splits(x)
+                for x in (q, k, v, per_map, neg_log_sum_exp, diff_norm, cm_norm, inv_rms)
+            ),
+            blocks.pair_splits(mask) if mask is not None else [None] * pairs,
+            blocks.pair_ranges(pairs),
+            strict=False,
+        )
+        for q_p, k_p, v_p, out_p, nlse_p, dn_p, cn_p, rms_p, mask_p, (p0, p1) in pair_blocks:
+            k_t = k_p.transpose(-1, -2)  # (p', 2, e, m)
+            q_rows = blocks.row_splits(q_p)
+            count = len(q_rows)
+            start = 0
+            for q_r, out_r, nlse_r, mask_r in zip(
+                q_rows,
+                blocks.row_splits(out_p),
+                blocks.row_splits(nlse_p),
+                _row_blocks(blocks, mask_p, count),
+                strict=True,
+            ):
+                r = q_r.shape[2]
+                scores = block_scores(q_r, k_t, mask_r, start if settings.is_causal else None)
+                row_max = scores.amax(dim=-1, keepdim=True)  # (p', 2, r, 1)
                 weights = scores.sub_(row_max).exp_()  # unnormalised maps, in place
                 row_sum = weights.sum(dim=-1, keepdim=True)
-                torch.neg(row_max, out=neg_log_sum_exp[bs, hs, :, rows]).sub_(torch.log(row_sum))
-                # Both maps times the pair's value, (b'·h', 2r, m) @ (b'·h', m, f), normalised
-                # after the product (r×f divisions, not r×m).
-                products = torch.matmul(weights.flatten(2, 3), v_block).unflatten(2, (2, r))
-                torch.div(products, row_sum, out=per_map[bs, hs, :, rows])
+                torch.neg(row_max, out=nlse_r).sub_(torch.log(row_sum))
+                # Both maps times the pair's value, (p', 2r, m) @ (p', m, f), normalised after
+                # the product (r×f divisions, not r×m).
+                products = torch.bmm(weights.view(-1, 2 * r, m), v_p).view(-1, 2, r, f)
+                torch.div(products, row_sum, out=out_r)
+                start += r
                 del scores, weights, products
-            a2, a1 = per_map[bs, hs].unbind(dim=2)  # (b', h', n, f)
+            a2, a1 = out_p.unbind(dim=1)  # (p', n, f)
             differential = torch.sub(a2, a1, alpha=lam)  # D
             if settings.with_cmrr:
-                diff_norm[bs, hs] = torch.linalg.vector_norm(differential, dim=-1)
-                cm_norm[bs, hs] = torch.linalg.vector_norm(a1 + a2, dim=-1).mul_(0.5)
-            out_block = heads[bs, :, hs].transpose(1, 2)  # (b', h', n, f), a view
+                torch.linalg.vector_norm(differential, dim=-1, out=dn_p)
+                torch.linalg.vector_norm(a1 + a2, dim=-1, out=cn_p).mul_(0.5)
+            heads_p = token_major.view(heads, p0, p1)  # (p', n, f), or None across batches
             if scaled_weight is None:
-                out_block.copy_(differential)
+                heads_block = differential
             else:  # the head's RMSNorm: D / rms(D) · w, times the output scale
-                inv_rms[bs, hs] = torch.rsqrt(
-                    differential.square().mean(dim=-1, keepdim=True).add_(settings.norm_eps)
-                )
-                torch.mul(differential.mul_(inv_rms[bs, hs]), scaled_weight, out=out_block)
+                mean_square = differential.square().mean(dim=-1, keepdim=True)
+                torch.rsqrt(mean_square.add_(settings.norm_eps), out=rms_p)
+                heads_block = differential.mul_(rms_p).mul_(scaled_weight)
+            if heads_p is not None:
+                heads_p.copy_(heads_block)
+            else:
+                token_major.write(heads, p0, p1, heads_block)
 
         if settings.with_cmrr:
-            term = cmrr_hinge_from_norms(diff_norm, cm_norm, query_weights)
+            term = cmrr_hinge_from_norms(
+                diff_norm.view(b, h, n), cm_norm.view(b, h, n), query_weights
+            )
         else:
             term = torch.zeros((), dtype=precision, device=q.device)
             ctx.mark_non_differentiable(term)
@@ -160,84 +198,110 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
             ctx.saved_tensors
         )
         settings: _Settings = ctx.settings
-        lam = settings.lam
+        lam, blocks = settings.lam, settings.blocks
         precision = q.dtype
-        b, h, _, n, e = q.shape
-        m, f = v.shape[2], v.shape[3]
+        pairs, _, n, e = q.shape
+        m, f = v.shape[1], v.shape[2]
+        b = settings.batch
+        h = pairs // b
         grad_heads = grad_heads.to(precision)  # (b, n, h, f)
+        token_major = TokenMajorPairs(h)
         alpha = beta = None
         if settings.with_cmrr and grad_term is not None:
             alpha, beta = _cmrr_row_coefficients(
-                grad_term.to(precision), diff_norm, cm_norm, ctx.query_weights
-            )  # (b, h, n, 1)
+                grad_term.to(precision),
+                diff_norm.view(b, h, n),
+                cm_norm.view(b, h, n),
+                ctx.query_weights,
+            )
+            alpha, beta = alpha.view(pairs, n, 1), beta.view(pairs, n, 1)
         scaled_weight = grad_weight = None
         if settings.with_norm:
             scaled_weight = norm_weight.detach().to(precision) * settings.output_scale
             grad_weight = torch.zeros(f, dtype=precision, device=q.device)
 
+        # Gradients in the inputs' token-major layout, written block by block.
         grad_q = torch.empty(b, n, h, 2, e, dtype=precision, device=q.device)
         grad_k = torch.empty(b, m, h, 2, e, dtype=precision, device=q.device)
         grad_v = torch.empty(b, m, h, f, dtype=precision, device=q.device)
         grad_lam = torch.zeros((), dtype=precision, device=q.device)
-        for bs, hs, row_slices in settings.blocks.slices(b, h, n):
-            outputs = per_map[bs, hs]  # (b', h', 2, n, f)
-            a2, a1 = outputs.unbind(dim=2)
-            differential = torch.sub(a2, a1, alpha=lam)  # D, (b', h', n, f)
-            grad_out = grad_heads[bs, :, hs].transpose(1, 2)  # (b', h', n, f)
+        per_pair = [blocks.pair_splits(x) for x in (q, k, v, per_map, neg_log_sum_exp, inv_rms)]
+        per_pair += [
+            blocks.pair_splits(x) if x is not None else [None] * pairs for x in (alpha, beta, mask)
+        ]
+        per_pair.append(blocks.pair_ranges(pairs))
+        for q_p, k_p, v_p, outputs, nlse_p, rms_p, alpha_p, beta_p, mask_p, (p0, p1) in zip(
+            *per_pair, strict=False
+        ):
+            grad_out = token_major.read(grad_heads, p0, p1)  # (p', n, f)
+            gq_p = token_major.view(grad_q, p0, p1)  # (p', 2, n, e), or None across batches
+            if gq_p is None:
+                gq_p = torch.empty_like(q_p)
+            gk_p = torch.zeros_like(k_p)  # (p', 2, m, e)
+            gv_p = torch.zeros_like(v_p)  # (p', m, f)
+            a2, a1 = outputs.unbind(dim=1)  # (p', n, f)
+            differential = torch.sub(a2, a1, alpha=lam)  # D
             if scaled_weight is None:
                 grad_d = grad_out
             else:  # through the RMSNorm: dD = r·u − D·r³·mean(u ∘ D), u = s·w ∘ dY
-                r = inv_rms[bs, hs]  # (b', h', n, 1)
-                normed = differential * r
-                grad_weight += torch.einsum("bhnf,bhnf->f", grad_out, normed)
+                normed = differential * rms_p
+                grad_weight += (grad_out * normed).sum(dim=(0, 1))
                 u = grad_out * scaled_weight
-                grad_d = (u - normed * (u * normed).mean(dim=-1, keepdim=True)).mul_(r)
+                grad_d = (u - normed * (u * normed).mean(dim=-1, keepdim=True)).mul_(rms_p)
                 del normed, u
             # dD and dC of this pair block: the CMRR term's parts, ∂/∂D = α·D, ∂/∂C = β·C.
             grad_c = None
-            if alpha is not None:
-                grad_d = grad_d + alpha[bs, hs] * differential
-                grad_c = (0.5 * beta[bs, hs]) * (a1 + a2)
+            if alpha_p is not None:
+                grad_d = grad_d + alpha_p * differential
+                grad_c = (0.5 * beta_p) * (a1 + a2)
             del differential
             grad_lam -= torch.sum(grad_d * a1)  # D = A2 − λ·A1
-            # Each map's output gradient: dA2 = dD + dC/2, dA1 = −λ·dD + dC/2.
-            grad_outputs = torch.stack((grad_d, grad_d * -lam), dim=2)
+            # Each map's output gradient: dA2 = dD + dC/2, dA1 = −λ·dD + dC/2, (p', 2, n, f).
+            grad_outputs = torch.stack((grad_d, grad_d * -lam), dim=1)
             if grad_c is not None:
-                grad_outputs += 0.5 * grad_c.unsqueeze(2)
-            # −rowsum(P ∘ dP) = −⟨dA, A⟩ per row and map, (b', h', 2, n, 1).
+                grad_outputs += 0.5 * grad_c.unsqueeze(1)
+            # −rowsum(P ∘ dP) = −⟨dA, A⟩ per row and map, (p', 2, n, 1).
             neg_row_dot = (grad_outputs * outputs).sum(dim=-1, keepdim=True).neg_()
             del grad_d, grad_c
 
-            k_block = k[bs, hs]  # (b', h', 2, m, e)
-            k_t = k_block.transpose(-1, -2)
-            v_t = v[bs, hs].transpose(-1, -2).reshape(-1, f, m)  # (b'·h', f, m)
-            grad_k_block = torch.zeros_like(k_block)
-            grad_v_block = torch.zeros_like(v[bs, hs])  # (b', h', m, f)
-            for rows in row_slices:
-                q_block = q[bs, hs, :, rows]  # (b', h', 2, r, e), scaled
-                scores = block_scores(q_block, k_t, mask, settings.is_causal, (bs, hs, rows))
-                probs = scores.add_(neg_log_sum_exp[bs, hs, :, rows]).exp_()  # (b', h', 2, r, m)
-                grad_out_rows = _flat_rows(grad_outputs[:, :, :, rows])  # (b'·h', 2r, f)
+            k_t = k_p.transpose(-1, -2)  # (p', 2, e, m)
+            v_t = v_p.transpose(-1, -2)  # (p', f, m)
+            q_rows = blocks.row_splits(q_p)
+            count = len(q_rows)
+            start = 0
+            for q_r, nlse_r, gout_r, nrd_r, gq_r, mask_r in zip(
+                q_rows,
+                blocks.row_splits(nlse_p),
+                blocks.row_splits(grad_outputs),
+                blocks.row_splits(neg_row_dot),
+                blocks.row_splits(gq_p),
+                _row_blocks(blocks, mask_p, count),
+                strict=True,
+            ):
+                r = q_r.shape[2]
+                scores = block_scores(q_r, k_t, mask_r, start if settings.is_causal else None)
+                probs = scores.add_(nlse_r).exp_()  # (p', 2, r, m)
+                grad_out_rows = gout_r.reshape(-1, 2 * r, f)  # (p', 2r, f), a small copy
                 # dP − rowsum(P ∘ dP) in one product, then dS = P ∘ (dP − rowsum(P ∘ dP)).
-                grad_scores = torch.baddbmm(
-                    _flat_rows(neg_row_dot[:, :, :, rows]), grad_out_rows, v_t
-                ).view_as(probs)
-                grad_scores.mul_(probs)
-                grad_q_block = torch.matmul(grad_scores, k_block).mul_(e**-0.5)
-                grad_q[bs, rows, hs] = grad_q_block.permute(0, 3, 1, 2, 4)
-                grad_k_block.view(-1, m, e).baddbmm_(
-                    grad_scores.flatten(0, 2).transpose(1, 2),
-                    q_block.reshape(-1, *q_block.shape[-2:]),
+                grad_scores = torch.baddbmm(nrd_r.reshape(-1, 2 * r, 1), grad_out_rows, v_t)
+                grad_scores = grad_scores.view_as(probs).mul_(probs)
+                torch.mul(torch.matmul(grad_scores, k_p), e**-0.5, out=gq_r)
+                gk_p.view(-1, m, e).baddbmm_(
+                    grad_scores.view(-1, r, m).transpose(1, 2), q_r.reshape(-1, r, e)
                 )
                 # v is shared by both maps of a pair: dv = Σ over both maps and rows of Pᵀ·dA.
-                grad_v_block.view(-1, m, f).baddbmm_(
-                    _flat_rows(probs).transpose(1, 2), grad_out_rows
-                )
-                del scores, probs, grad_scores, grad_q_block
-            grad_k[bs, :, hs] = grad_k_block.permute(0, 3, 1, 2, 4)
-            grad_v[bs, :, hs] = grad_v_block.transpose(1, 2)
+                gv_p.baddbmm_(probs.view(-1, 2 * r, m).transpose(1, 2), grad_out_rows)
+                start += r
+                del scores, probs, grad_scores
+            for target, block in ((grad_q, gq_p), (grad_k, gk_p), (grad_v, gv_p)):
+                view = token_major.view(target, p0, p1)
+                if view is None:
+                    token_major.write(target, p0, p1, block)
+                elif view.data_ptr() != block.data_ptr():
+                    view.copy_(block)
         if grad_weight is not None:
             grad_weight = (grad_weight * settings.output_scale).to(norm_weight.dtype)
+
         out_dtype = settings.out_dtype
         return (
             grad_q.to(out_dtype),
@@ -288,7 +352,8 @@ def differential_pairs_shared_softmax(
     settings = _Settings(
         lam=float(lam.detach()),
         is_causal=is_causal,
-        blocks=Blocks.plan(b, h, n, k.shape[1], block_rows),
+        blocks=Blocks.plan(b * h, n, k.shape[1], block_rows),
+        batch=b,
         out_dtype=q.dtype,
         with_cmrr=cmrr,
         with_norm=norm_weight is not None,
