@@ -279,8 +279,14 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
                 strict=True,
             ):
                 r = q_r.shape[2]
-                scores = block_scores(q_r, k_t, mask_r, start if settings.is_causal else None)
-                probs = scores.add_(nlse_r).exp_()  # (p', 2, r, m)
+                if mask_r is None and not settings.is_causal:  # −lse added inside the product
+                    scores = torch.baddbmm(
+                        nlse_r.reshape(-1, r, 1), q_r.reshape(-1, r, e), k_t.reshape(-1, e, m)
+                    ).view(-1, 2, r, m)
+                else:
+                    scores = block_scores(q_r, k_t, mask_r, start if settings.is_causal else None)
+                    scores += nlse_r
+                probs = scores.exp_()  # (p', 2, r, m)
                 grad_out_rows = gout_r.reshape(-1, 2 * r, f)  # (p', 2r, f), a small copy
                 # dP − rowsum(P ∘ dP) in one product, then dS = P ∘ (dP − rowsum(P ∘ dP)).
                 grad_scores = torch.baddbmm(nrd_r.reshape(-1, 2 * r, 1), grad_out_rows, v_t)
