@@ -211,3 +211,34 @@ def test_real_robot_recording_keeps_and_discards_from_the_keyboard(tmp_path: Pat
     )
     assert meta["source"] == "real"
     assert meta["instruction"] == "reach the target"
+
+
+def test_an_episode_cut_short_by_the_arm_stopping_is_recorded_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An arm that stops mid-episode (here: the first attempt's deploy raises ArmError, as a
+    watchdog trip does) costs that attempt, not the collection: the episode is recorded again
+    from the next attempt's seed and nothing of the cut recording is written."""
+    import rvaf_cli.bridge_collect as bridge_collect
+    from rvaf_robot.arm.interface import ArmError
+
+    calls = []
+    real_run_deploy = bridge_collect.run_deploy
+
+    def stops_the_first_time(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise ArmError("the arm stopped before the end: watchdog: controller silent")
+        return real_run_deploy(*args, **kwargs)
+
+    monkeypatch.setattr(bridge_collect, "run_deploy", stops_the_first_time)
+    messages: list[str] = []
+    report = collect_sim_over_bridge(
+        ("reach_target",), 1, tmp_path, cameras=("front",), echo=messages.append
+    )
+    assert len(calls) == 2
+    assert report.written[0][:2] == ("reach_target", 0)
+    assert report.failed == []
+    assert any("the arm stopped" in message and "retrying" in message for message in messages)
+    episode = Dataset(tmp_path).load_episode("reach_target", 0)
+    assert episode.extra["attempt"] == 1

@@ -23,6 +23,7 @@ from pathlib import Path
 from rvaf_cli.deploy_session import SIM_START_TIMEOUT, connect_to_robot, simulated_robot_process
 from rvaf_core.dataset_writer import DatasetWriter
 from rvaf_core.seeds import ATTEMPTS_PER_EPISODE, episode_seed
+from rvaf_robot.arm.interface import ArmError
 from rvaf_robot.arm.zenoh_arm import ZenohArm
 from rvaf_robot.bridge.keys import RobotKeys
 from rvaf_robot.bridge.observer import CameraObserver, SimStatusWatcher
@@ -134,15 +135,22 @@ def collect_sim_over_bridge(
                             raise TimeoutError("the simulated robot publishes no sim/status")
                         instruction, variation = latest.instruction, latest.variation
                         recorder.start()
-                        result = run_deploy(
-                            arm,
-                            observer,
-                            RemotePolicy(arm.session, keys, node="controller"),
-                            instruction,
-                            kinematics=kinematics,
-                            config=DeployConfig(max_steps=max_steps),
-                            status=status,
-                        )
+                        try:
+                            result = run_deploy(
+                                arm,
+                                observer,
+                                RemotePolicy(arm.session, keys, node="controller"),
+                                instruction,
+                                kinematics=kinematics,
+                                config=DeployConfig(max_steps=max_steps),
+                                status=status,
+                            )
+                        except ArmError as error:
+                            # The arm stopped mid-motion (its watchdog on a machine too busy to
+                            # send heartbeats in time, say): this recording is cut short, so it
+                            # is discarded and the episode recorded again.
+                            result = None
+                            failure = f"seed {seed}: the arm stopped ({error})"
                         time.sleep(TAIL_S)
                         recording = recorder.stop()
                     finally:
@@ -150,6 +158,9 @@ def collect_sim_over_bridge(
                         observer.close()
                         status.close()
                         arm.disconnect()
+                if result is None:
+                    echo(f"{task} #{index}: {failure}; retrying")
+                    continue
                 if not result.success:
                     failure = f"seed {seed}: the expert did not solve it in {max_steps} steps"
                     echo(f"{task} #{index}: {failure}; retrying")
