@@ -7,21 +7,25 @@ splitting the value in halves (twice the q·kᵀ and softmax work). This module 
 kernel would, block by block (``shared_softmax_blocks.py``), with an autograd function of its
 own:
 
-* forward: for each block of (batch, pairs, query rows), the scores of both maps, their softmax
-  and the products with the shared value; of the maps it keeps only each row's log-sum-exp;
+* forward: for each block of (pairs, query rows), the scores of both maps, their softmax and
+  the products with the shared value; of the maps it keeps only each row's log-sum-exp;
 * backward: recomputes each block's maps from the log-sum-exp and forms the gradients of q, k,
   v and λ (FlashAttention's scheme: rowsum(P ∘ dP) = ⟨dA, A⟩ row by row, no map-sized sum).
 
-It returns the differential output D = A2 − λ·A1 (b, n, h, 2e) and, when asked, the CMRR term
-of the layer (``cmrr.py``) computed inside: the common mode C = (A1 + A2)/2 never leaves the
-kernel, so neither C nor its gradient is ever a tensor of the caller's graph. Backward keeps
-the two maps' outputs A1, A2 and rebuilds D and C from them.
+It returns the pairs' outputs D = A2 − λ·A1 (b, n, h, 2e), or the layer's head outputs
+RMSNorm(D)·w·scale, and, when asked, the CMRR term of the layer (``cmrr.py``), all computed
+inside: the common mode C = (A1 + A2)/2, D itself and the norm's intermediates never become
+tensors of the caller's graph. Backward keeps the two maps' outputs A1, A2 and rebuilds D and
+C from them. What this saves is memory (the layer's peak at the paper size is 1.24× standard
+attention's, against 2× through SDPA); its speed is bounded by the eager PyTorch calls it is
+made of (see the package README).
 
 Arithmetic is in float32 at least. No dropout on the maps (the layer uses SDPA when it has
 dropout) and no returned weights (the reference path gives those).
 
-Axes: b batch, h pairs, t the two maps of a pair (A2 first, then A1, as in the reference
-layout), n queries, r query rows of a block, m keys, e half-head width, f value width (2e).
+Axes: b batch, h pairs, p flattened (batch, pair) and P = b·h, t the two maps of a pair (A2
+first, then A1, as in the reference layout), n queries, r query rows of a block, m keys, e
+half-head width, f value width (2e).
 """
 
 from __future__ import annotations
@@ -39,11 +43,6 @@ from ampattention.shared_softmax_blocks import (
     mask_per_pair,
     pairs_first,
 )
-
-
-def _flat_rows(x: torch.Tensor) -> torch.Tensor:
-    """(b', h', 2, r, c) → (b'·h', 2r, c): both maps' rows of a pair as one matrix."""
-    return x.reshape(-1, 2 * x.shape[-2], x.shape[-1])
 
 
 def _cmrr_row_coefficients(
