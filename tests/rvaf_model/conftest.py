@@ -1,4 +1,5 @@
-"""Shared fixtures of the model tests: a small synthetic dataset in the documented format.
+"""Shared fixtures of the model tests: a small synthetic dataset in the documented format, and
+random batches for the model's forward and backward passes.
 
 The scenes are synthetic (a coloured box on a table seen by two pinhole cameras) so that the
 model tests do not depend on the simulator; the format is the one ``rvaf collect`` writes.
@@ -6,15 +7,21 @@ model tests do not depend on the simulator; the format is the one ``rvaf collect
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from rvaf_core.cameras import CameraParams, pinhole_intrinsics
 from rvaf_core.dataset import DatasetWriter
 from rvaf_core.geometry import euler_xyz_to_matrix, make_transform, matrix_to_quat
 from rvaf_core.types import CameraFrame, KeyframeAction, Observation
+from rvaf_model.batch import Batch
+from rvaf_model.config import RVAFConfig
+
+TEXT_DIM = 24  # width of the random instruction embeddings of ``random_batch``
 
 BOUNDS = (-0.05, -0.5, -0.05, 0.95, 0.5, 0.95)
 SIZE = 48
@@ -94,3 +101,27 @@ def write_synthetic_dataset(root: Path, episodes: int = 4) -> Path:
 @pytest.fixture(scope="session")
 def synthetic_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_synthetic_dataset(tmp_path_factory.mktemp("data") / "synthetic")
+
+
+def _random_batch(config: RVAFConfig, b: int = 2, n: int = 500, seed: int = 0) -> Batch:
+    """b ≤ 2 samples of n random points in the scene box, 5 text tokens (the second sample's
+    last two padded) and random targets."""
+    g = torch.Generator().manual_seed(seed)
+    return Batch(
+        points=torch.rand(b, n, 3, generator=g) * 1.6 - 0.8,
+        colours=torch.rand(b, n, 3, generator=g),
+        valid=torch.ones(b, n, dtype=torch.bool),
+        text=torch.randn(b, 5, TEXT_DIM, generator=g),
+        text_mask=torch.tensor([[True] * 5, [True, True, True, False, False]][:b]),
+        proprio=torch.rand(b, 2, generator=g),
+        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
+        rotation_bins=torch.randint(0, config.rotation_bins, (b, 3), generator=g),
+        gripper_open=torch.tensor([0, 1][:b]),
+        ignore_collisions=torch.tensor([1, 0][:b]),
+    )
+
+
+@pytest.fixture
+def random_batch() -> Callable[..., Batch]:
+    """``random_batch(config, b=2, n=500, seed=0)``: a random training batch for ``config``."""
+    return _random_batch

@@ -18,29 +18,12 @@ from rvaf_model.attention_analysis import (
     token_attention,
     trr_tir,
 )
-from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig, tiny
 from rvaf_model.model import RVAFModel
 from rvaf_model.renderer import VirtualViewRenderer
 
 TEXT_DIM = 24
 TEXT_TOKENS = 5
-
-
-def _batch(config: RVAFConfig, b: int = 2, n: int = 500, seed: int = 0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(
-        points=torch.rand(b, n, 3, generator=g) * 1.6 - 0.8,
-        colours=torch.rand(b, n, 3, generator=g),
-        valid=torch.ones(b, n, dtype=torch.bool),
-        text=torch.randn(b, TEXT_TOKENS, TEXT_DIM, generator=g),
-        text_mask=torch.tensor([[True] * 5, [True, True, True, False, False]][:b]),
-        proprio=torch.rand(b, 2, generator=g),
-        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
-        rotation_bins=torch.randint(0, config.rotation_bins, (b, 3), generator=g),
-        gripper_open=torch.tensor([0, 1][:b]),
-        ignore_collisions=torch.tensor([1, 0][:b]),
-    )
 
 
 def _model(**changes: object) -> tuple[RVAFConfig, RVAFModel]:
@@ -50,9 +33,11 @@ def _model(**changes: object) -> tuple[RVAFConfig, RVAFModel]:
 
 
 @pytest.mark.parametrize("attention", ["amp", "standard"])
-def test_capture_does_not_change_predictions_or_the_training_loss(attention: str) -> None:
+def test_capture_does_not_change_predictions_or_the_training_loss(
+    attention: str, random_batch
+) -> None:
     config, model = _model(attention=attention, intra_depth=2)
-    batch = _batch(config)
+    batch = random_batch(config)
     model.eval()
     expected = model.predict(batch)
     with capture_attention(model) as capture:
@@ -75,9 +60,9 @@ def test_capture_does_not_change_predictions_or_the_training_loss(attention: str
         assert got_metrics["cmrr"] > 0
 
 
-def test_hooks_are_removed_on_exit() -> None:
+def test_hooks_are_removed_on_exit(random_batch) -> None:
     config, model = _model()
-    batch = _batch(config)
+    batch = random_batch(config)
     with capture_attention(model) as capture:
         model.predict(batch)
     recorded = len(capture.records)
@@ -90,14 +75,14 @@ def test_hooks_are_removed_on_exit() -> None:
     ("coarse_to_fine", "intra_then_inter"), [(True, True), (False, True), (True, False)]
 )
 def test_captured_maps_have_the_documented_shapes(
-    coarse_to_fine: bool, intra_then_inter: bool
+    coarse_to_fine: bool, intra_then_inter: bool, random_batch
 ) -> None:
     config, model = _model(
         coarse_to_fine=coarse_to_fine, intra_then_inter=intra_then_inter, inter_depth=2
     )
     b, v, n, t = 2, len(config.views), config.tokens_per_side**2, TEXT_TOKENS
     with capture_attention(model) as capture:
-        model.predict(_batch(config, b=b))
+        model.predict(random_batch(config, b=b))
     stages = capture.stages()
     assert len(stages) == (2 if coarse_to_fine else 1)
     for index, stage in enumerate(stages):
@@ -118,9 +103,9 @@ def test_captured_maps_have_the_documented_shapes(
             assert record.token_attention().shape == (b, v, 4, 4)
 
 
-def test_differential_rows_sum_to_one_minus_lambda_and_softmax_rows_to_one() -> None:
+def test_differential_rows_sum_to_one_minus_lambda_and_softmax_rows_to_one(random_batch) -> None:
     config, model = _model()
-    batch = _batch(config)
+    batch = random_batch(config)
     with capture_attention(model) as capture:
         model.predict(batch)
     modules = [
@@ -150,10 +135,10 @@ def test_differential_rows_sum_to_one_minus_lambda_and_softmax_rows_to_one() -> 
         assert torch.equal(record.mass, record.maps)
 
 
-def test_token_attention_sums_to_one_per_sample() -> None:
+def test_token_attention_sums_to_one_per_sample(random_batch) -> None:
     config, model = _model()
     with capture_attention(model) as capture:
-        model.predict(_batch(config))
+        model.predict(random_batch(config))
     for record in capture.records:
         mass = record.token_attention()
         assert torch.all(mass >= 0)
@@ -262,9 +247,9 @@ def test_relevance_masks_land_on_the_relevant_pixels() -> None:
     assert zoomed[0, 2].sum() > 0, "the right view now sees the relevant half"
 
 
-def test_attention_figure_is_written(tmp_path: Path) -> None:
+def test_attention_figure_is_written(tmp_path: Path, random_batch) -> None:
     config, model = _model()
-    batch = _batch(config, b=1)
+    batch = random_batch(config, b=1)
     model.eval()
     with capture_attention(model) as capture:
         prediction = model.predict(batch)

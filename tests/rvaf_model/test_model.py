@@ -10,31 +10,14 @@ import pytest
 import torch
 
 from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, quat_to_matrix
-from rvaf_model.batch import Batch
 from rvaf_model.checkpoint import CheckpointError, load_config, load_weights, save_checkpoint
-from rvaf_model.config import RVAFConfig, paper, preset, quickstart, tiny
+from rvaf_model.config import paper, preset, quickstart, tiny
 from rvaf_model.heatmap_point import cube_grid, heatmap_scores
 from rvaf_model.model import RVAFModel
 from rvaf_model.renderer import VirtualViewRenderer
 from rvaf_model.targets import bins_to_quaternion, gaussian_heatmaps, quaternion_to_bins
 
 TEXT_DIM = 24
-
-
-def _batch(config: RVAFConfig, b: int = 2, n: int = 500, seed: int = 0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(
-        points=torch.rand(b, n, 3, generator=g) * 1.6 - 0.8,
-        colours=torch.rand(b, n, 3, generator=g),
-        valid=torch.ones(b, n, dtype=torch.bool),
-        text=torch.randn(b, 5, TEXT_DIM, generator=g),
-        text_mask=torch.tensor([[True] * 5, [True, True, True, False, False]][:b]),
-        proprio=torch.rand(b, 2, generator=g),
-        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
-        rotation_bins=torch.randint(0, config.rotation_bins, (b, 3), generator=g),
-        gripper_open=torch.tensor([0, 1][:b]),
-        ignore_collisions=torch.tensor([1, 0][:b]),
-    )
 
 
 ABLATIONS = {
@@ -51,11 +34,11 @@ ABLATIONS = {
 
 
 @pytest.mark.parametrize("name", sorted(ABLATIONS))
-def test_every_ablation_runs_forward_backward_and_predict(name: str) -> None:
+def test_every_ablation_runs_forward_backward_and_predict(name: str, random_batch) -> None:
     config = dataclasses.replace(tiny(), **ABLATIONS[name])
     torch.manual_seed(0)
     model = RVAFModel(config, TEXT_DIM)
-    batch = _batch(config)
+    batch = random_batch(config)
     loss, metrics = model(batch)
     assert loss.ndim == 0
     assert torch.isfinite(loss)
@@ -119,11 +102,11 @@ def test_gaussian_targets_are_normalised_and_centred() -> None:
     assert (col, row) == (10, 5)
 
 
-def test_checkpoint_round_trip_gives_identical_outputs(tmp_path: Path) -> None:
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path: Path, random_batch) -> None:
     config = tiny()
     torch.manual_seed(0)
     model = RVAFModel(config, TEXT_DIM).eval()
-    batch = _batch(config)
+    batch = random_batch(config)
     save_checkpoint(tmp_path / "ckpt", config, model)
     assert load_config(tmp_path / "ckpt") == config
     restored = RVAFModel(config, TEXT_DIM).eval()

@@ -61,22 +61,6 @@ def _model(config: RVAFConfig, seed: int = 0, text_dim: int = TEXT_DIM) -> RVAFM
     return RVAFModel(config, text_dim)
 
 
-def _batch(config: RVAFConfig, b: int = 2, n: int = 600, seed: int = 0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    return Batch(
-        points=torch.rand(b, n, 3, generator=g) * 1.6 - 0.8,
-        colours=torch.rand(b, n, 3, generator=g),
-        valid=torch.ones(b, n, dtype=torch.bool),
-        text=torch.randn(b, 5, TEXT_DIM, generator=g),
-        text_mask=torch.tensor([[True] * 5, [True, True, True, False, False]][:b]),
-        proprio=torch.rand(b, 2, generator=g),
-        target_position=torch.rand(b, 3, generator=g) * 1.2 - 0.6,
-        rotation_bins=torch.randint(0, config.rotation_bins, (b, 3), generator=g),
-        gripper_open=torch.tensor([0, 1][:b]),
-        ignore_collisions=torch.tensor([1, 0][:b]),
-    )
-
-
 def _train(model: RVAFModel, batch: Batch, steps: int = 3) -> None:
     """A few Adam steps on the trainable parameters, enough to move LoRA's B off zero."""
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
@@ -96,12 +80,12 @@ def _encoder_tokens(model: RVAFModel, batch: Batch) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("multires", [True, False], ids=["multires", "single_convex"])
-def test_forward_backward_and_predict(encoder_dir: Path, multires: bool) -> None:
+def test_forward_backward_and_predict(encoder_dir: Path, multires: bool, random_batch) -> None:
     config = _config(encoder_dir, multires_upsampling=multires)
     model = _model(config)
     head = model.stages[0].translation_head
     assert isinstance(head, MultiResolutionUpsampleHead if multires else ConvexUpsampleHead)
-    batch = _batch(config)
+    batch = random_batch(config, n=600)
     loss, metrics = model(batch)
     assert torch.isfinite(loss)
     assert {"translation_1", "translation_2", "rotation", "cmrr"} <= set(metrics)
@@ -113,11 +97,11 @@ def test_forward_backward_and_predict(encoder_dir: Path, multires: bool) -> None
     assert [h.shape for h in prediction.heatmaps] == [(2, views, size, size)] * 2
 
 
-def test_only_lora_and_the_new_layers_receive_gradients(encoder_dir: Path) -> None:
+def test_only_lora_and_the_new_layers_receive_gradients(encoder_dir: Path, random_batch) -> None:
     from rvaf_model.training import _make_optimizer
 
     model = _model(_config(encoder_dir))
-    loss, _ = model(_batch(model.config))
+    loss, _ = model(random_batch(model.config, n=600))
     loss.backward()
     named = dict(model.named_parameters())
     base = {n for n in named if n.startswith("image_encoder.") and "lora_" not in n}
@@ -139,9 +123,11 @@ def test_only_lora_and_the_new_layers_receive_gradients(encoder_dir: Path) -> No
     assert optimised == {id(named[n]) for n in lora | rvaf}
 
 
-def test_a_fresh_adapter_is_the_base_encoder_and_a_trained_one_is_not(encoder_dir: Path) -> None:
+def test_a_fresh_adapter_is_the_base_encoder_and_a_trained_one_is_not(
+    encoder_dir: Path, random_batch
+) -> None:
     model = _model(_config(encoder_dir)).eval()
-    batch = _batch(model.config)
+    batch = random_batch(model.config, n=600)
     with_lora = _encoder_tokens(model, batch)
     heatmaps = model.predict(batch).heatmaps[-1]
     with model.image_encoder.base_only():
@@ -158,10 +144,10 @@ def test_a_fresh_adapter_is_the_base_encoder_and_a_trained_one_is_not(encoder_di
     assert all(torch.equal(p, frozen[n]) for n, p in model.named_parameters() if n in frozen)
 
 
-def test_adapter_checkpoint_round_trip(encoder_dir: Path, tmp_path: Path) -> None:
+def test_adapter_checkpoint_round_trip(encoder_dir: Path, tmp_path: Path, random_batch) -> None:
     config = _config(encoder_dir)
     model = _model(config)
-    batch = _batch(config)
+    batch = random_batch(config, n=600)
     _train(model, batch)
     expected = model.predict(batch)
     save_checkpoint(tmp_path / "ckpt", config, model)
