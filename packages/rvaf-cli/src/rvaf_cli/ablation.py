@@ -7,6 +7,7 @@ training seeds), attention focus (TRR, TIR, their ratio) and training time per r
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from rvaf_cli.quickstart import DEFAULT_TASKS, collect_demonstrations
-from rvaf_core.dataset_files import write_json_atomic
+from rvaf_core.dataset_files import write_bytes_atomic, write_json_atomic
 
 VARIANTS = ("amp", "amp_no_cmrr", "standard")
 RESULT_FILE = "result.json"
@@ -175,8 +176,8 @@ def write_ablation(config: AblationConfig, rows: list[dict]) -> None:
     from matplotlib.figure import Figure
 
     config.out.mkdir(parents=True, exist_ok=True)
-    (config.out / "ablation.json").write_text(json.dumps(rows, indent=2))
-    (config.out / "ablation.md").write_text(ablation_markdown(config, rows))
+    write_json_atomic(config.out / "ablation.json", rows, "ablation table")
+    write_bytes_atomic(config.out / "ablation.md", ablation_markdown(config, rows).encode())
     figure = Figure(figsize=(8, 3.5))
     left, right = figure.subplots(1, 2)
     names = [r["variant"] for r in rows]
@@ -196,4 +197,6 @@ def write_ablation(config: AblationConfig, rows: list[dict]) -> None:
     right.set_ylabel("share of attention")
     right.legend()
     figure.tight_layout()
-    figure.savefig(config.out / "ablation.png", dpi=100)
+    png = io.BytesIO()
+    figure.savefig(png, format="png", dpi=100)
+    write_bytes_atomic(config.out / "ablation.png", png.getvalue())

@@ -84,14 +84,19 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_json_atomic(path: Path, data: object, what: str) -> None:
-    """Replace ``path`` by ``data`` as JSON in one step: temp file beside it, fsync, rename."""
-    text = to_json_text(data, what) + "\n"
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Replace ``path`` by ``data`` in one step: temp file beside it, fsync, rename. A reader
+    sees the old file or the new one, never a part."""
     temp = path.with_name(temp_name(path.name))
     try:
-        write_file_synced(temp, text.encode("utf-8"))
+        write_file_synced(temp, data)
         os.replace(temp, path)
     except BaseException:
         temp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+
+
+def write_json_atomic(path: Path, data: object, what: str) -> None:
+    """Replace ``path`` by ``data`` as JSON in one step (see :func:`write_bytes_atomic`)."""
+    write_bytes_atomic(path, (to_json_text(data, what) + "\n").encode("utf-8"))

@@ -10,6 +10,7 @@ averages the gradients of the slices, which equals the gradient of the global ba
 from __future__ import annotations
 
 import csv
+import io
 import logging
 import os
 import time
@@ -24,6 +25,7 @@ from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
 from rvaf_core.dataset import Dataset, DatasetError
+from rvaf_core.dataset_files import write_bytes_atomic
 from rvaf_model.augmentation import augment
 from rvaf_model.checkpoint import (
     load_optimizer,
@@ -276,6 +278,8 @@ def plot_loss_curve(metrics_csv: Path, png: Path) -> Path | None:
     axis.legend()
     axis.grid(alpha=0.3)
     figure.tight_layout()
-    figure.savefig(png, dpi=100)
+    encoded = io.BytesIO()
+    figure.savefig(encoded, format="png", dpi=100)
     plt.close(figure)
+    write_bytes_atomic(png, encoded.getvalue())
     return png
