@@ -5,7 +5,8 @@ backward and a LAMB step on a synthetic batch, median of ``--reps``), inference 
 batch 1 (``RVAFModel.predict``, both stages), and the peak resident memory of a fresh process
 doing both. The paper measured +14% training time for AmpAttention over standard attention.
 
-Usage: ``uv run benchmarks/bench_model.py [--presets quickstart paper] [--paper-batch 2]``.
+Usage: ``uv run benchmarks/bench_model.py [--presets quickstart paper] [--paper-batch 2]
+[--attentions amp amp_no_cmrr standard]``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,13 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=["quickstart", "paper"])
     parser.add_argument("--paper-batch", type=int, default=2, help="batch of the paper preset")
     parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument(
+        "--attentions",
+        nargs="+",
+        default=["amp", "standard"],
+        choices=["amp", "amp_no_cmrr", "standard"],
+        help="attention variants to time (the ratios are against standard when it is listed)",
+    )
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -65,7 +73,7 @@ def main() -> None:
     for name in args.presets:
         batch = args.paper_batch if name == "paper" else preset(name).batch_size
         rows = {}
-        for attention in ("amp", "standard"):
+        for attention in args.attentions:
             out = subprocess.run(
                 [
                     sys.executable,
@@ -90,11 +98,17 @@ def main() -> None:
                 f"{row['parameters'] / 1e6:.2f} M |",
                 flush=True,
             )
-        ratio = rows["amp"]["step_s"] / rows["standard"]["step_s"]
-        print(
-            f"| {name} | amp / standard training time | | {ratio:.2f}× | | "
-            f"{rows['amp']['latency_ms'] / rows['standard']['latency_ms']:.2f}× | | |"
-        )
+        if "standard" not in rows:
+            continue
+        baseline = rows["standard"]
+        for attention, row in rows.items():
+            if attention == "standard":
+                continue
+            print(
+                f"| {name} | {attention} / standard | | | "
+                f"{row['step_s'] / baseline['step_s']:.2f}× | "
+                f"{row['latency_ms'] / baseline['latency_ms']:.2f}× | | |"
+            )
 
 
 if __name__ == "__main__":
