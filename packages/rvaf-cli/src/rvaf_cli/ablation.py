@@ -164,7 +164,7 @@ def ablation_markdown(config: AblationConfig, rows: list[dict]) -> str:
         lines.append(
             f"| {row['variant']} | {row['success_mean'] * 100:.1f} ± "
             f"{row['success_std'] * 100:.1f} | {row['trr']:.3f} | {row['tir']:.3f} | "
-            f"{row['ratio']:.2f} | {row['train_seconds']:.0f} |"
+            f"{row['ratio']:.3f} | {row['train_seconds']:.0f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -178,24 +178,36 @@ def write_ablation(config: AblationConfig, rows: list[dict]) -> None:
     config.out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(config.out / "ablation.json", rows, "ablation table")
     write_bytes_atomic(config.out / "ablation.md", ablation_markdown(config, rows).encode())
-    figure = Figure(figsize=(8, 3.5))
-    left, right = figure.subplots(1, 2)
+    figure = Figure(figsize=(11, 3.5))
+    success_axis, focus_axis, ratio_axis = figure.subplots(1, 3)
     names = [r["variant"] for r in rows]
-    left.bar(
-        names,
+    x = np.arange(len(rows))
+    success_axis.bar(
+        x,
         [r["success_mean"] * 100 for r in rows],
         yerr=[r["success_std"] * 100 for r in rows],
         capsize=4,
         color="#4477aa",
+        label="mean ± std",
     )
-    left.set_ylabel("success % (unseen episodes)")
+    for i, row in enumerate(rows):  # every seed's own rate
+        rates = [s["success"] * 100 for s in row["seeds"]]
+        success_axis.plot([i] * len(rates), rates, "o", color="black", markersize=4)
+    success_axis.plot([], [], "o", color="black", markersize=4, label="one seed")
+    success_axis.set_xticks(x, names)
+    success_axis.set_ylim(0, 100)
+    success_axis.set_ylabel("success % (unseen episodes)")
+    success_axis.legend(loc="lower right", fontsize=8)
     width = 0.38
-    x = np.arange(len(rows))
-    right.bar(x - width / 2, [r["trr"] for r in rows], width, label="TRR", color="#228833")
-    right.bar(x + width / 2, [r["tir"] for r in rows], width, label="TIR", color="#cc6677")
-    right.set_xticks(x, names)
-    right.set_ylabel("share of attention")
-    right.legend()
+    focus_axis.bar(x - width / 2, [r["trr"] for r in rows], width, label="TRR", color="#228833")
+    focus_axis.bar(x + width / 2, [r["tir"] for r in rows], width, label="TIR", color="#cc6677")
+    focus_axis.set_xticks(x, names)
+    focus_axis.set_ylim(0, 1)
+    focus_axis.set_ylabel("share of attention")
+    focus_axis.legend(loc="upper left", fontsize=8, ncols=2)
+    ratio_axis.bar(x, [r["ratio"] for r in rows], color="#ccbb44")
+    ratio_axis.set_xticks(x, names)
+    ratio_axis.set_ylabel("TRR / TIR")
     figure.tight_layout()
     png = io.BytesIO()
     figure.savefig(png, format="png", dpi=100)
