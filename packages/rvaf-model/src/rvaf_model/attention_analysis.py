@@ -24,9 +24,9 @@ S view size in pixels, p points.
 from __future__ import annotations
 
 import inspect
+import io
 import logging
 import math
-import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -38,6 +38,7 @@ import torch
 from einops import rearrange, reduce
 
 from ampattention import AmpAttention
+from rvaf_core.dataset_files import write_bytes_atomic
 from rvaf_model.model import RVAFModel
 from rvaf_model.renderer import DEPTH, EMPTY_DEPTH, RGB, VirtualViewRenderer
 
@@ -354,12 +355,9 @@ def save_attention_figure(
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.partial")
-    try:
-        figure.savefig(partial, format="png")
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
+    encoded = io.BytesIO()
+    figure.savefig(encoded, format="png")
+    write_bytes_atomic(path, encoded.getvalue())
     logger.debug("wrote attention figure %s", path)
     return path
 

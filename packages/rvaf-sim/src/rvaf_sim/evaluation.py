@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from rvaf_core.dataset_files import write_bytes_atomic
 from rvaf_core.policy import Policy
 from rvaf_core.seeds import episode_seed
 from rvaf_sim.recording import StreamRecorder
@@ -150,8 +151,8 @@ class EvalReport:
             "episodes": [asdict(e) for e in self.episodes],
         }
         json_path, md_path = out / "results.json", out / "results.md"
-        _write_atomic(json_path, json.dumps(data, indent=2))
-        _write_atomic(md_path, self.markdown())
+        write_bytes_atomic(json_path, json.dumps(data, indent=2).encode())
+        write_bytes_atomic(md_path, self.markdown().encode())
         return json_path, md_path
 
 
@@ -160,12 +161,6 @@ def _mean_std(values: Sequence[float]) -> dict[str, float]:
         "mean": float(np.mean(values)),
         "std": float(statistics.pstdev(values)) if len(values) > 1 else 0.0,
     }
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    temporary = path.with_name(f".tmp-{path.name}")
-    temporary.write_text(text)
-    temporary.replace(path)
 
 
 def evaluate(

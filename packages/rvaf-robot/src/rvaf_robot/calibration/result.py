@@ -34,14 +34,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from rvaf_core.cameras import CameraParams
+from rvaf_core.dataset_files import write_bytes_atomic
 from rvaf_core.geometry import is_rotation
 from rvaf_robot.calibration.board import Checkerboard
 from rvaf_robot.calibration.errors import CalibrationError, CalibrationFileError
@@ -251,16 +250,7 @@ class CameraCalibration:
         path = Path(path)
         text = json.dumps(self.to_json(), indent=2) + "\n"
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as handle:
-                handle.write(text)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(temporary, path)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+        write_bytes_atomic(path, text.encode("utf-8"))
         return path
 
     @classmethod
