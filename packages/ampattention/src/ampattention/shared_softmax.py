@@ -118,6 +118,55 @@ def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2
     return list(blocks.row_splits(x, dim))
 
 
+def _map_output_gradients(
+    outputs: torch.Tensor,
+    grad_out: torch.Tensor,
+    lam: float,
+    inv_rms: torch.Tensor,
+    scaled_weight: torch.Tensor | None,
+    grad_weight: torch.Tensor | None,
+    alpha: torch.Tensor | None,
+    beta: torch.Tensor | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One pair block's map-output gradients from the head outputs' gradient, and ∂/∂λ.
+
+    outputs (p', 2, n, f): A2, A1; grad_out (p', n, f); inv_rms (p', n, 1): 1/rms(D) of the
+    forward; alpha, beta (p', n, 1) or None: the CMRR term's ∂/∂D = α·D and ∂/∂C = β·C.
+    Adds the norm weight's gradient (before the output scale) into ``grad_weight``.
+
+    Every term is a row scalar times a row of u = s·w ∘ dY, D, A1 or A2, so each is one pass:
+    dD = r·u + c·D with c = α − r³·mean(u ∘ D) (the RMSNorm's backward plus the CMRR term's),
+    dA2 = dD + (β/4)·(A1 + A2), dA1 = −λ·dD + (β/4)·(A1 + A2), ∂/∂λ = −Σ dD ∘ A1. Returns
+    dA2, dA1 with −⟨dA, A⟩ of each row in a spare last channel, (p', 2, n, f+1)."""
+    a2, a1 = outputs.unbind(dim=1)  # (p', n, f)
+    differential = torch.sub(a2, a1, alpha=lam)  # D
+    f = differential.shape[-1]
+    if scaled_weight is None:
+        grad_d = grad_out if alpha is None else torch.addcmul(grad_out, differential, alpha)
+    else:
+        grad_weight += torch.bmm(inv_rms.transpose(1, 2), grad_out * differential).sum(dim=(0, 1))
+        u = grad_out * scaled_weight
+        coefficient = inv_rms.pow(3).mul_(torch.linalg.vecdot(u, differential).unsqueeze(-1))
+        coefficient = coefficient.mul_(-1.0 / f)
+        if alpha is not None:
+            coefficient += alpha
+        grad_d = u.mul_(inv_rms).addcmul_(differential, coefficient)
+    lam_part = torch.linalg.vecdot(grad_d, a1).sum()
+    grad_outputs = torch.empty(
+        *outputs.shape[:3], f + 1, dtype=outputs.dtype, device=outputs.device
+    )
+    grad_maps = grad_outputs[..., :f]
+    if beta is None:
+        grad_maps[:, 0].copy_(grad_d)
+        torch.mul(grad_d, -lam, out=grad_maps[:, 1])
+    else:
+        common = torch.add(a1, a2).mul_(0.25 * beta)  # (β/4)·(A1 + A2) = dC/2
+        torch.add(common, grad_d, out=grad_maps[:, 0])
+        torch.add(common, grad_d, alpha=-lam, out=grad_maps[:, 1])
+    torch.linalg.vecdot(grad_maps, outputs, out=grad_outputs[..., f]).neg_()
+    return grad_outputs, lam_part
+
+
 class _SharedSoftmaxPairs(torch.autograd.Function):
     """Inputs are token-major, as projections make them: q (b, n, h, 2, e), k (b, m, h, 2, e),
     v (b, m, h, f). Inside, they are copied once to pair-major layout, q (P, 2, n, e) pre-scaled
@@ -267,33 +316,10 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
                 gq_p = torch.empty_like(q_p[..., :e])
             gk_p = torch.zeros_like(k_p[..., :e])  # (p', 2, m, e)
             gv_p = torch.zeros_like(v_p[..., :f])  # (p', m, f)
-            a2, a1 = outputs.unbind(dim=1)  # (p', n, f)
-            differential = torch.sub(a2, a1, alpha=lam)  # D
-            if scaled_weight is None:
-                grad_d = grad_out
-            else:  # through the RMSNorm: dD = r·u − D·r³·mean(u ∘ D), u = s·w ∘ dY
-                normed = differential * rms_p
-                grad_weight += (grad_out * normed).sum(dim=(0, 1))
-                u = grad_out * scaled_weight
-                grad_d = (u - normed * (u * normed).mean(dim=-1, keepdim=True)).mul_(rms_p)
-                del normed, u
-            # dD and dC of this pair block: the CMRR term's parts, ∂/∂D = α·D, ∂/∂C = β·C.
-            grad_c = None
-            if alpha_p is not None:
-                grad_d = grad_d + alpha_p * differential
-                grad_c = (0.5 * beta_p) * (a1 + a2)
-            del differential
-            grad_lam -= torch.sum(grad_d * a1)  # D = A2 − λ·A1
-            # Each map's output gradient, dA2 = dD + dC/2 and dA1 = −λ·dD + dC/2, and in the
-            # spare channel −rowsum(P ∘ dP) = −⟨dA, A⟩ per row and map: (p', 2, n, f+1).
-            grad_outputs = torch.empty(*outputs.shape[:3], f + 1, dtype=precision, device=q.device)
-            grad_maps = grad_outputs[..., :f]
-            grad_maps[:, 0].copy_(grad_d)
-            torch.mul(grad_d, -lam, out=grad_maps[:, 1])
-            if grad_c is not None:
-                grad_maps += 0.5 * grad_c.unsqueeze(1)
-            torch.linalg.vecdot(grad_maps, outputs, out=grad_outputs[..., f]).neg_()
-            del grad_d, grad_c
+            grad_outputs, lam_part = _map_output_gradients(
+                outputs, grad_out, lam, rms_p, scaled_weight, grad_weight, alpha_p, beta_p
+            )  # (p', 2, n, f+1)
+            grad_lam -= lam_part
 
             k_t = k_p.transpose(-1, -2)  # (p', 2, e+1, m)
             v_t = v_p.transpose(-1, -2)  # (p', f+1, m)
