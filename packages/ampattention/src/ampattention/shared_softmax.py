@@ -244,15 +244,19 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
                 del weights, products
             a2, a1 = out_p.unbind(dim=1)  # (p', n, f)
             differential = torch.sub(a2, a1, alpha=lam)  # D
-            if settings.with_cmrr:
+            if settings.with_cmrr or scaled_weight is not None:
                 torch.linalg.vector_norm(differential, dim=-1, out=dn_p)
+            if settings.with_cmrr:
                 torch.linalg.vector_norm(a1 + a2, dim=-1, out=cn_p).mul_(0.5)
             heads_p = token_major.view(heads, p0, p1)  # (p', n, f), or None across batches
             if scaled_weight is None:
                 heads_block = differential
-            else:  # the head's RMSNorm: D / rms(D) · w, times the output scale
-                mean_square = differential.square().mean(dim=-1, keepdim=True)
-                torch.rsqrt(mean_square.add_(settings.norm_eps), out=rms_p)
+            else:  # the head's RMSNorm: D / rms(D) · w, times the output scale, rms² = ‖D‖²/f
+                mean_square = dn_p.square().mul_(1.0 / f).add_(settings.norm_eps)
+                torch.rsqrt(mean_square.unsqueeze(-1), out=rms_p)
+                if heads_p is not None:  # written straight into the token-major output
+                    torch.mul(differential, rms_p, out=heads_p).mul_(scaled_weight)
+                    continue
                 heads_block = differential.mul_(rms_p).mul_(scaled_weight)
             if heads_p is not None:
                 heads_p.copy_(heads_block)
