@@ -85,17 +85,19 @@ def amp_kernel_pass(e: int) -> Callable[[], None]:
 
 def amp_products_pass(e: int) -> Callable[[], None]:
     """The kernel's products per block of (pairs p, query rows r): forward q·kᵀ and maps·v,
-    backward q·kᵀ again, dA·vᵀ, dS·k, dSᵀ·q and Pᵀ·dA (one channel wider where the kernel
-    folds a row term in)."""
+    backward q·kᵀ − lse, dA·vᵀ − rowsum(P ∘ dP) (both with the row term added by the
+    product), dS·k, dSᵀ·q and Pᵀ·dA."""
     plan = Blocks.plan(BATCH * PAIRS, TOKENS, TOKENS)
     p, r, m, f = plan.pairs, plan.rows, TOKENS, 2 * e
     blocks = -(-BATCH * PAIRS // p) * -(-TOKENS // r)
-    q_rows = torch.randn(2 * p, r, e + 1)
-    k_t = torch.randn(2 * p, m, e + 1).transpose(1, 2)
+    q_rows = torch.randn(2 * p, r, e)
+    k_t = torch.randn(2 * p, m, e).transpose(1, 2)
+    row_terms = torch.randn(2 * p, r, 1)
     weights = torch.rand(p, 2 * r, m)
     values = torch.randn(p, m, f)
-    grad_maps = torch.randn(p, 2 * r, f + 1)
-    values_t = torch.randn(p, m, f + 1).transpose(1, 2)
+    grad_maps = torch.randn(p, 2 * r, f)
+    map_row_terms = torch.randn(p, 2 * r, 1)
+    values_t = torch.randn(p, m, f).transpose(1, 2)
     grad_scores = torch.rand(2 * p, r, m)
     keys = torch.randn(2 * p, m, e)
     grad_k = torch.zeros(2 * p, m, e)
@@ -105,11 +107,11 @@ def amp_products_pass(e: int) -> Callable[[], None]:
         for _ in range(blocks):
             torch.bmm(q_rows, k_t)
             torch.bmm(weights, values)
-            torch.bmm(q_rows, k_t)
-            torch.bmm(grad_maps, values_t)
+            torch.baddbmm(row_terms, q_rows, k_t)
+            torch.baddbmm(map_row_terms, grad_maps, values_t)
             torch.bmm(grad_scores, keys)
-            grad_k.baddbmm_(grad_scores.transpose(1, 2), q_rows[..., :e])
-            grad_v.baddbmm_(weights.transpose(1, 2), grad_maps[..., :f])
+            grad_k.baddbmm_(grad_scores.transpose(1, 2), q_rows)
+            grad_v.baddbmm_(weights.transpose(1, 2), grad_maps)
 
     return run
 

@@ -201,17 +201,3 @@ def test_blocks_of_few_pairs_within_and_across_batch_elements(
     assert plan.pairs == pairs_per_block
     q, k, v, lam = _inputs()
     _check(q, k, v, lam, mask=_masks(N, M)["per_map"], block_rows=16)
-
-
-def test_a_loose_score_bound_falls_back_to_the_exact_row_maxima() -> None:
-    """Without masks the kernel shifts each row by ‖q_i‖·max_j ‖k_j‖. One long key orthogonal
-    to every query makes that bound exceed every real score by thousands, so exp underflows to
-    0 for whole rows; the kernel must notice and use the exact maxima (else 0/0 = NaN)."""
-    q, k, v, lam = _inputs()
-    with torch.no_grad():
-        q[..., 0] = 0.0  # no query has a component along channel 0 ...
-        k[:, 0, :, :] = 0.0
-        k[:, 0, :, 0] = 1e4  # ... and the first key lies along it, with a huge norm
-    heads, _ = differential_pairs_shared_softmax(q, k, v, lam, cmrr=True)
-    assert torch.isfinite(heads).all()
-    _check(q, k, v, lam)

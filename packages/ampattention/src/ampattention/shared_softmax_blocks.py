@@ -53,28 +53,16 @@ class Blocks:
         return x.split(self.rows, dim=dim)
 
 
-def pairs_first_with_column(x: torch.Tensor, scale: float | None = None) -> torch.Tensor:
-    """Token-major (b, n, h, 2, e) → a pair-major copy (b·h, 2, n, e + 1), scaled, with one
-    spare channel at the end (left unset) that the kernel folds a per-row or per-key term into:
-    a product of two such tensors gives q·kᵀ + (q's last channel)·(k's last channel)."""
+def pairs_first(x: torch.Tensor, scale: float | None = None) -> torch.Tensor:
+    """Token-major (b, n, h, 2, e) → a pair-major contiguous copy (b·h, 2, n, e), scaled."""
     b, n, h, t, e = x.shape
-    out = torch.empty(b, h, t, n, e + 1, dtype=x.dtype, device=x.device)
+    out = torch.empty(b, h, t, n, e, dtype=x.dtype, device=x.device)
     source = x.permute(0, 2, 3, 1, 4)
     if scale is None:
-        out[..., :e].copy_(source)
+        out.copy_(source)
     else:
-        torch.mul(source, scale, out=out[..., :e])
-    return out.view(b * h, t, n, e + 1)
-
-
-def values_with_ones(v: torch.Tensor) -> torch.Tensor:
-    """Token-major values (b, m, h, f) → pair-major (b·h, m, f + 1) with a last channel of ones,
-    so that a product with a map-gradient block also subtracts that block's row term."""
-    b, m, h, f = v.shape
-    out = torch.empty(b, h, m, f + 1, dtype=v.dtype, device=v.device)
-    out[..., :f].copy_(v.transpose(1, 2))
-    out[..., f] = 1.0
-    return out.view(b * h, m, f + 1)
+        torch.mul(source, scale, out=out)
+    return out.view(b * h, t, n, e)
 
 
 def mask_per_pair(mask: torch.Tensor | None, batch: int, pairs: int, dtype: torch.dtype):
