@@ -89,7 +89,7 @@ def amp_products_pass(e: int) -> Callable[[], None]:
     product), dS·k, dSᵀ·q and Pᵀ·dA."""
     plan = Blocks.plan(BATCH * PAIRS, TOKENS, TOKENS)
     p, r, m, f = plan.pairs, plan.rows, TOKENS, 2 * e
-    blocks = -(-BATCH * PAIRS // p) * -(-TOKENS // r)
+    blocks = len(plan.pair_ranges(BATCH * PAIRS)) * len(range(0, TOKENS, r))
     q_rows = torch.randn(2 * p, r, e)
     k_t = torch.randn(2 * p, m, e).transpose(1, 2)
     row_terms = torch.randn(2 * p, r, 1)

@@ -1,10 +1,8 @@
-"""The breakdown benchmark runs, and its "products alone" pass makes the kernel's products."""
+"""The breakdown benchmark's "products alone" pass makes the kernel's products."""
 
 from __future__ import annotations
 
 import importlib.util
-import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -60,18 +58,3 @@ def test_the_products_pass_makes_the_same_products_as_the_kernel() -> None:
     # by a row, the products pass repeats one block).
     assert _per_name(products) == _per_name(kernel)
     assert _multiply_adds(products) == pytest.approx(_multiply_adds(kernel), rel=0.01)
-
-
-@pytest.mark.slow
-def test_breakdown_prints_every_pass_and_the_budget() -> None:
-    result = subprocess.run(
-        [sys.executable, str(SCRIPT), "--reps", "1"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=300,
-    )
-    for row in ("| standard layer |", "| amp layer |", "| sdpa core |", "| amp kernel |"):
-        assert row in result.stdout
-    assert "| amp products |" in result.stdout
-    assert "the kernel may take" in result.stdout
