@@ -8,10 +8,13 @@ interleaved (median of ``--reps`` passes each), at the paper size, it times:
 * ``sdpa core``: the standard layer's attention core alone, SDPA forward + backward on its
   (b, 2h, n, e) inputs;
 * ``amp kernel``: the amp layer's attention core alone, ``differential_pairs_shared_softmax``
-  forward + backward with the CMRR term and the head norm;
-* ``amp products``: only the matrix products that kernel makes, the same shapes and count,
-  on operands prepared beforehand (cache-warm, nothing else in between): a floor that no
-  rearrangement of the kernel's other work can go below.
+  forward + backward with the CMRR term and the head norm, as the layer runs it (its maps in
+  the compiled core where that is available, ``native_core.py``);
+* ``amp kernel, eager``: the same with the maps in PyTorch calls, block by block (the
+  fallback without a C++ compiler);
+* ``amp products``: only the matrix products the eager kernel makes, the same shapes and
+  count, on operands prepared beforehand (cache-warm, nothing else in between): a floor that
+  no rearrangement of the kernel's other work can go below.
 
 It then prints the time the amp kernel may take for the layer to stay within ``--target``
 (1.4×) of the standard layer, given what the rest of the amp layer (projections, loss) costs
@@ -31,6 +34,7 @@ import torch
 import torch.nn.functional as F
 
 import ampattention
+from ampattention import native_core
 from ampattention.shared_softmax import differential_pairs_shared_softmax
 from ampattention.shared_softmax_blocks import Blocks
 
@@ -65,7 +69,7 @@ def sdpa_core_pass(e: int) -> Callable[[], None]:
     return run
 
 
-def amp_kernel_pass(e: int) -> Callable[[], None]:
+def amp_kernel_pass(e: int, core: str = "auto") -> Callable[[], None]:
     q = torch.randn(BATCH, TOKENS, 2 * PAIRS, e, requires_grad=True)  # (b, n, 2h, e)
     k = torch.randn(BATCH, TOKENS, 2 * PAIRS, e, requires_grad=True)
     v = torch.randn(BATCH, TOKENS, PAIRS, 2 * e, requires_grad=True)  # (b, m, h, 2e)
@@ -74,7 +78,7 @@ def amp_kernel_pass(e: int) -> Callable[[], None]:
 
     def run() -> None:
         heads, term = differential_pairs_shared_softmax(
-            q, k, v, lam, cmrr=True, norm_weight=weight, output_scale=0.5
+            q, k, v, lam, cmrr=True, norm_weight=weight, output_scale=0.5, core=core
         )
         (heads.square().mean() + term).backward()
         for t in (q, k, v, lam, weight):
@@ -131,6 +135,7 @@ def main() -> None:
         "amp layer": layer_pass(amp, x, with_cmrr=True),
         "sdpa core": sdpa_core_pass(e),
         "amp kernel": amp_kernel_pass(e),
+        "amp kernel, eager": amp_kernel_pass(e, core="eager"),
         "amp products": amp_products_pass(e),
     }
     for run in passes.values():  # warm-up
@@ -143,6 +148,7 @@ def main() -> None:
             run()
             samples[name].append(time.perf_counter() - start)
     ms = {name: statistics.median(values) * 1e3 for name, values in samples.items()}
+    print(f"compiled core: {native_core.status().reason}")
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} CPU threads, paper size "
         f"(batch {BATCH}, {TOKENS} tokens, width {DIM}, {PAIRS} pairs of {e}), "
@@ -160,10 +166,9 @@ def main() -> None:
     print(
         f"\nThe amp layer is {ms['amp layer'] / ms['standard layer']:.3f}× the standard layer. "
         f"Outside its kernel it spends {rest:.1f} ms, so for ≤ {args.target}× the kernel may take "
-        f"{budget:.1f} ms; it takes {ms['amp kernel']:.1f} ms, of which its matrix products "
-        f"alone take {ms['amp products']:.1f} ms, leaving {budget - ms['amp products']:.1f} ms "
-        f"for everything else it does (the exponentials, the per-block PyTorch calls, the "
-        f"norms), against {ms['amp kernel'] - ms['amp products']:.1f} ms now."
+        f"{budget:.1f} ms; it takes {ms['amp kernel']:.1f} ms (eager: "
+        f"{ms['amp kernel, eager']:.1f} ms, whose matrix products alone take "
+        f"{ms['amp products']:.1f} ms)."
     )
 
 

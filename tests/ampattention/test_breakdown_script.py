@@ -1,4 +1,4 @@
-"""The breakdown benchmark's "products alone" pass makes the kernel's products."""
+"""The breakdown benchmark's "products alone" pass makes the eager kernel's products."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def _multiply_adds(calls: Counter) -> int:
 def test_the_products_pass_makes_the_same_products_as_the_kernel() -> None:
     bench = _script()
     e = bench.DIM // bench.PAIRS // 2
-    kernel = _product_calls(bench.amp_kernel_pass(e))
+    kernel = _product_calls(bench.amp_kernel_pass(e, core="eager"))
     products = _product_calls(bench.amp_products_pass(e))
     assert sum(kernel.values()) > 0
     # As many calls of each product, and as much work in them (the kernel's row blocks differ

@@ -31,9 +31,11 @@ half-head width, f value width (2e).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
+from ampattention import native_core
 from ampattention.cmrr import cmrr_hinge_from_norms
 from ampattention.precision import at_least_float32
 from ampattention.shared_softmax_blocks import (
@@ -83,6 +85,7 @@ class _Settings:
     with_norm: bool
     norm_eps: float
     output_scale: float
+    native_rows: int | None  # query rows of the compiled core's tiles; None: the eager blocks
 
 
 def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2) -> list:
@@ -91,6 +94,114 @@ def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2
     if x is None or x.shape[dim] == 1:
         return [x] * count
     return list(blocks.row_splits(x, dim))
+
+
+def _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks: Blocks, is_causal: bool) -> None:
+    """One pair block's normalised map outputs and −log-sum-exp, in PyTorch calls, block by
+    block of query rows: q_p (p', 2, n, e) scaled, k_p (p', 2, m, e), v_p (p', m, f) →
+    out_p (p', 2, n, f), nlse_p (p', 2, n, 1)."""
+    m, f = v_p.shape[1], v_p.shape[2]
+    k_t = k_p.transpose(-1, -2)  # (p', 2, e, m)
+    q_rows = blocks.row_splits(q_p)
+    count = len(q_rows)
+    start = 0
+    for q_r, out_r, nlse_r, mask_r in zip(
+        q_rows,
+        blocks.row_splits(out_p),
+        blocks.row_splits(nlse_p),
+        _row_blocks(blocks, mask_p, count),
+        strict=True,
+    ):
+        r = q_r.shape[2]
+        scores = block_scores(q_r, k_t, mask_r, start if is_causal else None)
+        row_max = scores.amax(dim=-1, keepdim=True)  # (p', 2, r, 1)
+        weights = scores.sub_(row_max).exp_()  # unnormalised maps, in place
+        row_sum = weights.sum(dim=-1, keepdim=True)
+        torch.neg(row_max, out=nlse_r).sub_(torch.log(row_sum))
+        # Both maps times the pair's value, (p', 2r, m) @ (p', m, f), normalised after
+        # the product (r×f divisions, not r×m).
+        products = torch.bmm(weights.view(-1, 2 * r, m), v_p).view(-1, 2, r, f)
+        torch.div(products, row_sum, out=out_r)
+        start += r
+        del scores, weights, products
+
+
+def _map_output_gradients(
+    outputs, grad_out, rms_p, alpha_p, beta_p, lam: float, scaled_weight, grad_weight
+):
+    """One pair block's map-output gradients from the head outputs' gradient.
+
+    outputs (p', 2, n, f): A2, A1; grad_out (p', n, f); rms_p (p', n, 1): 1/rms(D) of the
+    forward; alpha_p, beta_p (p', n, 1) or None: the CMRR term's ∂/∂D = α·D and ∂/∂C = β·C.
+    Adds the norm weight's gradient (before the output scale) into ``grad_weight``. Returns
+    (dA (p', 2, n, f), −⟨dA, A⟩ per row (p', 2, n, 1), ∂/∂λ of the block)."""
+    a2, a1 = outputs.unbind(dim=1)  # (p', n, f)
+    differential = torch.sub(a2, a1, alpha=lam)  # D
+    if scaled_weight is None:
+        grad_d = grad_out
+    else:  # through the RMSNorm: dD = r·u − D·r³·mean(u ∘ D), u = s·w ∘ dY
+        normed = differential * rms_p
+        grad_weight += (grad_out * normed).sum(dim=(0, 1))
+        u = grad_out * scaled_weight
+        grad_d = (u - normed * (u * normed).mean(dim=-1, keepdim=True)).mul_(rms_p)
+        del normed, u
+    # dD and dC of this pair block: the CMRR term's parts, ∂/∂D = α·D, ∂/∂C = β·C.
+    grad_c = None
+    if alpha_p is not None:
+        grad_d = grad_d + alpha_p * differential
+        grad_c = (0.5 * beta_p) * (a1 + a2)
+    del differential
+    grad_lam = -torch.sum(grad_d * a1)  # D = A2 − λ·A1
+    # Each map's output gradient: dA2 = dD + dC/2, dA1 = −λ·dD + dC/2, (p', 2, n, f).
+    grad_outputs = torch.stack((grad_d, grad_d * -lam), dim=1)
+    if grad_c is not None:
+        grad_outputs += 0.5 * grad_c.unsqueeze(1)
+    # −rowsum(P ∘ dP) = −⟨dA, A⟩ per row and map, (p', 2, n, 1).
+    neg_row_dot = (grad_outputs * outputs).sum(dim=-1, keepdim=True).neg_()
+    return grad_outputs, neg_row_dot, grad_lam
+
+
+def _eager_input_gradients(
+    q_p, k_p, v_p, nlse_p, grad_outputs, neg_row_dot, mask_p, gq_p, gk_p, gv_p, blocks, is_causal
+) -> None:
+    """One pair block's gradients of q (into gq_p), k and v (added into the zeroed gk_p, gv_p),
+    in PyTorch calls, block by block of query rows (shapes as in ``_eager_maps``)."""
+    e, m, f = q_p.shape[3], v_p.shape[1], v_p.shape[2]
+    k_t = k_p.transpose(-1, -2)  # (p', 2, e, m)
+    v_t = v_p.transpose(-1, -2)  # (p', f, m)
+    q_rows = blocks.row_splits(q_p)
+    count = len(q_rows)
+    start = 0
+    for q_r, nlse_r, gout_r, nrd_r, gq_r, mask_r in zip(
+        q_rows,
+        blocks.row_splits(nlse_p),
+        blocks.row_splits(grad_outputs),
+        blocks.row_splits(neg_row_dot),
+        blocks.row_splits(gq_p),
+        _row_blocks(blocks, mask_p, count),
+        strict=True,
+    ):
+        r = q_r.shape[2]
+        if mask_r is None and not is_causal:  # −lse added inside the product
+            scores = torch.baddbmm(
+                nlse_r.reshape(-1, r, 1), q_r.reshape(-1, r, e), k_t.reshape(-1, e, m)
+            ).view(-1, 2, r, m)
+        else:
+            scores = block_scores(q_r, k_t, mask_r, start if is_causal else None)
+            scores += nlse_r
+        probs = scores.exp_()  # (p', 2, r, m)
+        grad_out_rows = gout_r.reshape(-1, 2 * r, f)  # (p', 2r, f), a small copy
+        # dP − rowsum(P ∘ dP) in one product, then dS = P ∘ (dP − rowsum(P ∘ dP)).
+        grad_scores = torch.baddbmm(nrd_r.reshape(-1, 2 * r, 1), grad_out_rows, v_t)
+        grad_scores = grad_scores.view_as(probs).mul_(probs)
+        torch.mul(torch.matmul(grad_scores, k_p), e**-0.5, out=gq_r)
+        gk_p.view(-1, m, e).baddbmm_(
+            grad_scores.view(-1, r, m).transpose(1, 2), q_r.reshape(-1, r, e)
+        )
+        # v is shared by both maps of a pair: dv = Σ over both maps and rows of Pᵀ·dA.
+        gv_p.baddbmm_(probs.view(-1, 2 * r, m).transpose(1, 2), grad_out_rows)
+        start += r
+        del scores, probs, grad_scores
 
 
 class _SharedSoftmaxPairs(torch.autograd.Function):
@@ -137,30 +248,15 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
             blocks.pair_ranges(pairs),
             strict=False,
         )
+        if mask is not None and mask.stride(-1) != 1:
+            mask = mask.contiguous()
+        if settings.native_rows is not None:  # every pair's maps in one call of the core
+            native_core.core().forward(
+                q, k, v, mask, settings.is_causal, settings.native_rows, per_map, neg_log_sum_exp
+            )
         for q_p, k_p, v_p, out_p, nlse_p, dn_p, cn_p, rms_p, mask_p, (p0, p1) in pair_blocks:
-            k_t = k_p.transpose(-1, -2)  # (p', 2, e, m)
-            q_rows = blocks.row_splits(q_p)
-            count = len(q_rows)
-            start = 0
-            for q_r, out_r, nlse_r, mask_r in zip(
-                q_rows,
-                blocks.row_splits(out_p),
-                blocks.row_splits(nlse_p),
-                _row_blocks(blocks, mask_p, count),
-                strict=True,
-            ):
-                r = q_r.shape[2]
-                scores = block_scores(q_r, k_t, mask_r, start if settings.is_causal else None)
-                row_max = scores.amax(dim=-1, keepdim=True)  # (p', 2, r, 1)
-                weights = scores.sub_(row_max).exp_()  # unnormalised maps, in place
-                row_sum = weights.sum(dim=-1, keepdim=True)
-                torch.neg(row_max, out=nlse_r).sub_(torch.log(row_sum))
-                # Both maps times the pair's value, (p', 2r, m) @ (p', m, f), normalised after
-                # the product (r×f divisions, not r×m).
-                products = torch.bmm(weights.view(-1, 2 * r, m), v_p).view(-1, 2, r, f)
-                torch.div(products, row_sum, out=out_r)
-                start += r
-                del scores, weights, products
+            if settings.native_rows is None:
+                _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks, settings.is_causal)
             a2, a1 = out_p.unbind(dim=1)  # (p', n, f)
             differential = torch.sub(a2, a1, alpha=lam)  # D
             if settings.with_cmrr:
@@ -224,6 +320,11 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
         grad_k = torch.empty(b, m, h, 2, e, dtype=precision, device=q.device)
         grad_v = torch.empty(b, m, h, f, dtype=precision, device=q.device)
         grad_lam = torch.zeros((), dtype=precision, device=q.device)
+        if settings.native_rows is not None:
+            # The core's threads take whole pairs: as many pairs at a time as there are threads
+            # bounds the map-output gradients' memory; within one batch element, the gradients'
+            # token-major views need no copies.
+            blocks = Blocks(pairs=_native_pair_group(h), rows=n)
         per_pair = [blocks.pair_splits(x) for x in (q, k, v, per_map, neg_log_sum_exp, inv_rms)]
         per_pair += [
             blocks.pair_splits(x) if x is not None else [None] * pairs for x in (alpha, beta, mask)
@@ -233,71 +334,47 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
             *per_pair, strict=False
         ):
             grad_out = token_major.read(grad_heads, p0, p1)  # (p', n, f)
+            grad_outputs, neg_row_dot, lam_part = _map_output_gradients(
+                outputs, grad_out, rms_p, alpha_p, beta_p, lam, scaled_weight, grad_weight
+            )
+            grad_lam += lam_part
+            del grad_out
+            if settings.native_rows is not None:  # within one batch element: views, no copies
+                native_core.core().backward(
+                    q_p,
+                    k_p,
+                    v_p,
+                    mask_p,
+                    settings.is_causal,
+                    nlse_p,
+                    grad_outputs,
+                    neg_row_dot,
+                    e**-0.5,
+                    settings.native_rows,
+                    token_major.view(grad_q, p0, p1),
+                    token_major.view(grad_k, p0, p1),
+                    token_major.view(grad_v, p0, p1),
+                )
+                continue
             gq_p = token_major.view(grad_q, p0, p1)  # (p', 2, n, e), or None across batches
             if gq_p is None:
                 gq_p = torch.empty_like(q_p)
             gk_p = torch.zeros_like(k_p)  # (p', 2, m, e)
             gv_p = torch.zeros_like(v_p)  # (p', m, f)
-            a2, a1 = outputs.unbind(dim=1)  # (p', n, f)
-            differential = torch.sub(a2, a1, alpha=lam)  # D
-            if scaled_weight is None:
-                grad_d = grad_out
-            else:  # through the RMSNorm: dD = r·u − D·r³·mean(u ∘ D), u = s·w ∘ dY
-                normed = differential * rms_p
-                grad_weight += (grad_out * normed).sum(dim=(0, 1))
-                u = grad_out * scaled_weight
-                grad_d = (u - normed * (u * normed).mean(dim=-1, keepdim=True)).mul_(rms_p)
-                del normed, u
-            # dD and dC of this pair block: the CMRR term's parts, ∂/∂D = α·D, ∂/∂C = β·C.
-            grad_c = None
-            if alpha_p is not None:
-                grad_d = grad_d + alpha_p * differential
-                grad_c = (0.5 * beta_p) * (a1 + a2)
-            del differential
-            grad_lam -= torch.sum(grad_d * a1)  # D = A2 − λ·A1
-            # Each map's output gradient: dA2 = dD + dC/2, dA1 = −λ·dD + dC/2, (p', 2, n, f).
-            grad_outputs = torch.stack((grad_d, grad_d * -lam), dim=1)
-            if grad_c is not None:
-                grad_outputs += 0.5 * grad_c.unsqueeze(1)
-            # −rowsum(P ∘ dP) = −⟨dA, A⟩ per row and map, (p', 2, n, 1).
-            neg_row_dot = (grad_outputs * outputs).sum(dim=-1, keepdim=True).neg_()
-            del grad_d, grad_c
-
-            k_t = k_p.transpose(-1, -2)  # (p', 2, e, m)
-            v_t = v_p.transpose(-1, -2)  # (p', f, m)
-            q_rows = blocks.row_splits(q_p)
-            count = len(q_rows)
-            start = 0
-            for q_r, nlse_r, gout_r, nrd_r, gq_r, mask_r in zip(
-                q_rows,
-                blocks.row_splits(nlse_p),
-                blocks.row_splits(grad_outputs),
-                blocks.row_splits(neg_row_dot),
-                blocks.row_splits(gq_p),
-                _row_blocks(blocks, mask_p, count),
-                strict=True,
-            ):
-                r = q_r.shape[2]
-                if mask_r is None and not settings.is_causal:  # −lse added inside the product
-                    scores = torch.baddbmm(
-                        nlse_r.reshape(-1, r, 1), q_r.reshape(-1, r, e), k_t.reshape(-1, e, m)
-                    ).view(-1, 2, r, m)
-                else:
-                    scores = block_scores(q_r, k_t, mask_r, start if settings.is_causal else None)
-                    scores += nlse_r
-                probs = scores.exp_()  # (p', 2, r, m)
-                grad_out_rows = gout_r.reshape(-1, 2 * r, f)  # (p', 2r, f), a small copy
-                # dP − rowsum(P ∘ dP) in one product, then dS = P ∘ (dP − rowsum(P ∘ dP)).
-                grad_scores = torch.baddbmm(nrd_r.reshape(-1, 2 * r, 1), grad_out_rows, v_t)
-                grad_scores = grad_scores.view_as(probs).mul_(probs)
-                torch.mul(torch.matmul(grad_scores, k_p), e**-0.5, out=gq_r)
-                gk_p.view(-1, m, e).baddbmm_(
-                    grad_scores.view(-1, r, m).transpose(1, 2), q_r.reshape(-1, r, e)
-                )
-                # v is shared by both maps of a pair: dv = Σ over both maps and rows of Pᵀ·dA.
-                gv_p.baddbmm_(probs.view(-1, 2 * r, m).transpose(1, 2), grad_out_rows)
-                start += r
-                del scores, probs, grad_scores
+            _eager_input_gradients(
+                q_p,
+                k_p,
+                v_p,
+                nlse_p,
+                grad_outputs,
+                neg_row_dot,
+                mask_p,
+                gq_p,
+                gk_p,
+                gv_p,
+                blocks,
+                settings.is_causal,
+            )
             for target, block in ((grad_q, gq_p), (grad_k, gk_p), (grad_v, gv_p)):
                 view = token_major.view(target, p0, p1)
                 if view is None:
@@ -320,6 +397,37 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
         )
 
 
+CoreChoice = Literal["auto", "compiled", "eager"]
+# Elements of one tile of one map in the compiled core, (r, m) in float32: 512 KiB, so that a
+# thread's tiles stay in its core's cache from one product to the next.
+NATIVE_TILE_ELEMENTS = 1 << 17
+
+
+def _native_rows(core: CoreChoice, q: torch.Tensor, queries: int, keys: int) -> int | None:
+    """The compiled core's tile rows, or None when the eager blocks run."""
+    if core not in ("auto", "compiled", "eager"):
+        raise ValueError(f"core must be 'auto', 'compiled' or 'eager', got {core!r}")
+    applies = q.device.type == "cpu" and at_least_float32(q.dtype) == torch.float32
+    if core == "eager" or (core == "auto" and not applies):
+        return None
+    if core == "compiled" and not applies:
+        raise ValueError(f"the compiled core runs float32 on the CPU, not {q.dtype} on {q.device}")
+    if native_core.core() is None:
+        if core == "compiled":
+            raise RuntimeError(f"the compiled core is unavailable: {native_core.status().reason}")
+        return None
+    return min(queries, max(16, NATIVE_TILE_ELEMENTS // max(keys, 1)))
+
+
+def _native_pair_group(pairs_per_batch: int) -> int:
+    """Pairs per call of the compiled backward: the threads' count where it divides the pairs
+    of a batch element (so no group crosses one), else all of them."""
+    threads = max(1, torch.get_num_threads())
+    if pairs_per_batch > threads and pairs_per_batch % threads == 0:
+        return threads
+    return pairs_per_batch
+
+
 # torch.compile runs this eagerly (a graph break): its blocks are a Python loop of calls to
 # already-optimised kernels, which tracing would only unroll.
 @torch.compiler.disable
@@ -337,6 +445,7 @@ def differential_pairs_shared_softmax(
     norm_eps: float = 1e-5,
     output_scale: float = 1.0,
     block_rows: int | None = None,
+    core: CoreChoice = "auto",
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The differential pairs' outputs and, with ``cmrr``, the CMRR term.
 
@@ -349,12 +458,18 @@ def differential_pairs_shared_softmax(
     differentiable in w). ``term`` is what ``cmrr.cmrr_hinge(D, C, query_weights)`` gives
     (differentiable), or None without ``cmrr``. ``block_rows`` fixes the query rows of a block
     (default: from the block size).
+
+    ``core``: ``"compiled"`` runs the maps and their gradients in the compiled CPU core
+    (``native_core.py``; float32 CPU only, an error where it is unavailable), ``"eager"`` in
+    PyTorch calls block by block, ``"auto"`` (default) the compiled core where it applies and
+    the eager blocks elsewhere. Both compute the same function.
     """
     b, n, g, _ = q.shape
     h = v.shape[2]
     if g != 2 * h:
         raise ValueError(f"q has {g} maps but v has {h} pairs; expected 2 maps a pair")
     settings = _Settings(
+        native_rows=_native_rows(core, q, n, k.shape[1]),
         lam=float(lam.detach()),
         is_causal=is_causal,
         blocks=Blocks.plan(b * h, n, k.shape[1], block_rows),

@@ -1,0 +1,176 @@
+"""The shared-softmax kernel's compiled CPU core (``csrc/shared_softmax_core.cpp``).
+
+The package ships the C++ source, not a binary: on first use this module compiles it with the
+machine's C++ compiler against the installed torch, caches the library, and loads it as torch
+custom operators (``torch.ops.ampattention_shared_softmax``). Where it cannot (no compiler, a
+failed build, a non-x86 or non-Linux build tool chain that rejects the flags), :func:`core`
+returns None and says why in :func:`status`; the kernel then runs its eager blocks, the same
+function in PyTorch calls.
+
+* Cache: ``$AMPATTENTION_CACHE_DIR``, else ``$XDG_CACHE_HOME/ampattention``, else
+  ``~/.cache/ampattention``. The file name is a hash of everything the binary depends on (the
+  source, torch's version and headers' location, the compiler, its flags and the CPU's
+  features, since it is built for this CPU), so a change of any of them builds a new one.
+  Builds go to a temporary file first and are renamed into place: a half-written library is
+  never loaded, and concurrent first uses (test workers) each finish or reuse a whole one.
+* ``AMPATTENTION_NATIVE=0`` turns it off (the eager blocks run); ``CXX`` picks the compiler.
+
+Nothing is downloaded; the only file loaded is the one this module compiled from the shipped
+source.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+SOURCE = Path(__file__).with_name("csrc") / "shared_softmax_core.cpp"
+_NAMESPACE = "ampattention_shared_softmax"
+_FLAGS = ("-O3", "-march=native", "-std=c++20", "-shared", "-fPIC", "-fopenmp")
+
+
+@dataclass(frozen=True)
+class NativeStatus:
+    """Whether the compiled core is in use and, if not, why; ``library`` is its path."""
+
+    available: bool
+    reason: str
+    library: Path | None = None
+
+
+_lock = threading.Lock()
+_status: NativeStatus | None = None
+
+
+def cache_dir() -> Path:
+    if explicit := os.environ.get("AMPATTENTION_CACHE_DIR"):
+        return Path(explicit)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "ampattention"
+
+
+def _compiler() -> str | None:
+    name = os.environ.get("CXX")
+    if name:
+        return shutil.which(name)
+    for candidate in ("c++", "g++", "clang++"):
+        if found := shutil.which(candidate):
+            return found
+    return None
+
+
+def _cpu_features() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _command(compiler: str, source: Path, output: Path) -> list[str]:
+    torch_dir = Path(torch.__file__).parent
+    abi = int(torch._C._GLIBCXX_USE_CXX11_ABI)
+    lib = torch_dir / "lib"
+    return [
+        compiler,
+        *_FLAGS,
+        f"-D_GLIBCXX_USE_CXX11_ABI={abi}",
+        f"-I{torch_dir / 'include'}",
+        f"-I{torch_dir / 'include' / 'torch' / 'csrc' / 'api' / 'include'}",
+        str(source),
+        "-o",
+        str(output),
+        f"-L{lib}",
+        "-lc10",
+        "-ltorch_cpu",
+        f"-Wl,-rpath,{lib}",
+    ]
+
+
+def _fingerprint(compiler: str) -> str:
+    try:
+        version = subprocess.run(
+            [compiler, "--version"], capture_output=True, text=True, timeout=30
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        version = ""
+    digest = hashlib.sha256()
+    for part in (
+        SOURCE.read_bytes(),
+        torch.__version__.encode(),
+        str(Path(torch.__file__).parent).encode(),
+        compiler.encode(),
+        version.encode(),
+        " ".join(_FLAGS).encode(),
+        _cpu_features().encode(),
+    ):
+        digest.update(part)
+        digest.update(b"\0")
+    return digest.hexdigest()[:20]
+
+
+def build(directory: Path | None = None) -> Path:
+    """Compile the core into ``directory`` (the cache by default) unless it is there; return
+    the library's path. Raises RuntimeError with the compiler's output when the build fails."""
+    compiler = _compiler()
+    if compiler is None:
+        raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
+    directory = directory or cache_dir()
+    library = directory / f"shared_softmax_core-{_fingerprint(compiler)}.so"
+    if library.exists():
+        return library
+    directory.mkdir(parents=True, exist_ok=True)
+    handle, partial = tempfile.mkstemp(dir=directory, prefix=".building-", suffix=".so")
+    os.close(handle)
+    try:
+        result = subprocess.run(
+            _command(compiler, SOURCE, Path(partial)), capture_output=True, text=True
+        )
+        if result.returncode != 0:
+            raise RuntimeError(
+                f"compiling {SOURCE.name} failed ({compiler}):\n{result.stderr[-4000:]}"
+            )
+        os.replace(partial, library)  # atomic: readers see no library or a whole one
+    finally:
+        if os.path.exists(partial):
+            os.unlink(partial)
+    return library
+
+
+def _load() -> NativeStatus:
+    if os.environ.get("AMPATTENTION_NATIVE", "1") == "0":
+        return NativeStatus(False, "turned off by AMPATTENTION_NATIVE=0")
+    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
+        return NativeStatus(False, f"built only on x86-64 Linux, not {platform.platform()}")
+    try:
+        library = build()
+        torch.ops.load_library(str(library))
+    except (RuntimeError, OSError) as error:
+        return NativeStatus(False, str(error))
+    return NativeStatus(True, "compiled", library)
+
+
+def status() -> NativeStatus:
+    """Builds and loads the core on the first call (thread-safe); later calls are free."""
+    global _status
+    if _status is None:
+        with _lock:
+            if _status is None:
+                _status = _load()
+    return _status
+
+
+def core():
+    """The loaded operators (``forward``, ``backward``), or None when unavailable."""
+    return getattr(torch.ops, _NAMESPACE) if status().available else None
