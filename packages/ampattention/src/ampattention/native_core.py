@@ -3,9 +3,9 @@
 The package ships the C++ source, not a binary: on first use this module compiles it with the
 machine's C++ compiler against the installed torch, caches the library, and loads it as torch
 custom operators (``torch.ops.ampattention_shared_softmax``). Where it cannot (no compiler, a
-failed build, a non-x86 or non-Linux build tool chain that rejects the flags), :func:`core`
-returns None and says why in :func:`status`; the kernel then runs its eager blocks, the same
-function in PyTorch calls.
+failed build, a system other than Linux), :func:`core`
+returns None and says why in :func:`status` (with a warning, once, unless it was turned off);
+the kernel then runs its eager blocks, the same function in PyTorch calls.
 
 * Cache: ``$AMPATTENTION_CACHE_DIR``, else ``$XDG_CACHE_HOME/ampattention``, else
   ``~/.cache/ampattention``. The file name is a hash of everything the binary depends on (the
@@ -28,6 +28,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +50,7 @@ class NativeStatus:
 
 _lock = threading.Lock()
 _status: NativeStatus | None = None
+_warned = False
 
 
 def cache_dir() -> Path:
@@ -151,8 +153,8 @@ def build(directory: Path | None = None) -> Path:
 def _load() -> NativeStatus:
     if os.environ.get("AMPATTENTION_NATIVE", "1") == "0":
         return NativeStatus(False, "turned off by AMPATTENTION_NATIVE=0")
-    if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
-        return NativeStatus(False, f"built only on x86-64 Linux, not {platform.platform()}")
+    if platform.system() != "Linux":
+        return NativeStatus(False, f"built only on Linux, not {platform.system()}")
     try:
         library = build()
         torch.ops.load_library(str(library))
@@ -174,3 +176,18 @@ def status() -> NativeStatus:
 def core():
     """The loaded operators (``forward``, ``backward``), or None when unavailable."""
     return getattr(torch.ops, _NAMESPACE) if status().available else None
+
+
+def warn_unavailable() -> None:
+    """Says once per process that the eager blocks run instead, and why (not when turned off)."""
+    global _warned
+    current = status()
+    if current.available or _warned or current.reason.startswith("turned off"):
+        return
+    _warned = True
+    warnings.warn(
+        "ampattention: the compiled CPU core is unavailable, so the shared-softmax kernel runs "
+        f"as PyTorch calls (slower; AMPATTENTION_NATIVE=0 silences this): {current.reason}",
+        RuntimeWarning,
+        stacklevel=3,
+    )

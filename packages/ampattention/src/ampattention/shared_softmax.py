@@ -413,6 +413,7 @@ def _native_rows(core: CoreChoice, q: torch.Tensor, queries: int, keys: int) -> 
     if core == "compiled" and not applies:
         raise ValueError(f"the compiled core runs float32 on the CPU, not {q.dtype} on {q.device}")
     if native_core.core() is None:
+        native_core.warn_unavailable()
         if core == "compiled":
             raise RuntimeError(f"the compiled core is unavailable: {native_core.status().reason}")
         return None

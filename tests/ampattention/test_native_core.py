@@ -1,0 +1,203 @@
+"""The compiled CPU core of the shared-softmax kernel: the same function as the eager blocks,
+independent of the thread count, built once into its cache, and a clear fallback without it."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from ampattention import native_core
+from ampattention.shared_softmax import differential_pairs_shared_softmax
+
+B, H, E = 2, 3, 8
+needs_compiler = pytest.mark.skipif(
+    native_core._compiler() is None, reason="no C++ compiler on this machine"
+)
+
+
+def _inputs(n: int, m: int):
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(B, n, 2 * H, E, generator=g, requires_grad=True)
+    k = torch.randn(B, m, 2 * H, E, generator=g, requires_grad=True)
+    v = torch.randn(B, m, H, 2 * E, generator=g, requires_grad=True)
+    lam = torch.tensor(0.43, requires_grad=True)
+    weight = (1.0 + 0.1 * torch.randn(2 * E, generator=g)).requires_grad_()
+    return q, k, v, lam, weight
+
+
+def _masks(n: int, m: int) -> dict[str, torch.Tensor | None]:
+    g = torch.Generator().manual_seed(1)
+    key_padding = torch.zeros(B, 1, 1, m)
+    key_padding[0, ..., -3:] = float("-inf")
+    return {
+        "none": None,
+        "key_padding": key_padding,  # (b, 1, 1, m)
+        "per_map": torch.randn(B, 2 * H, n, m, generator=g),  # a mask for every map
+        "shared": torch.randn(n, m, generator=g).t().contiguous().t(),  # strided (n, m)
+    }
+
+
+def _run(core: str, n: int, m: int, mask, is_causal: bool, query_weights=None):
+    """Heads, CMRR term and every gradient of one forward + backward through ``core``."""
+    q, k, v, lam, weight = _inputs(n, m)
+    heads, term = differential_pairs_shared_softmax(
+        q,
+        k,
+        v,
+        lam,
+        mask=mask,
+        is_causal=is_causal,
+        cmrr=True,
+        query_weights=query_weights,
+        norm_weight=weight,
+        output_scale=0.7,
+        core=core,
+    )
+    g = torch.Generator().manual_seed(2)
+    (heads * torch.randn(heads.shape, generator=g)).sum().add(3.0 * term).backward()
+    return [heads.detach(), term.detach()] + [x.grad for x in (q, k, v, lam, weight)]
+
+
+@needs_compiler
+def test_the_core_builds_and_loads_where_a_compiler_exists() -> None:
+    status = native_core.status()
+    assert status.available, status.reason
+    assert status.library is not None
+    assert status.library.exists()
+
+
+@needs_compiler
+@pytest.mark.parametrize("mask_name", ["none", "key_padding", "per_map", "shared"])
+@pytest.mark.parametrize(
+    ("n", "m", "is_causal"), [(37, 29, False), (200, 200, True), (5, 61, False)]
+)
+def test_compiled_core_matches_the_eager_blocks(mask_name, n, m, is_causal) -> None:
+    if is_causal and n != m:
+        pytest.skip("causal needs n == m here")
+    mask = _masks(n, m)[mask_name]
+    weights = torch.ones(B, n)
+    weights[1, -4:] = 0.0  # padded queries, not counted in the CMRR mean
+    eager = _run("eager", n, m, mask, is_causal, weights)
+    compiled = _run("compiled", n, m, mask, is_causal, weights)
+    names = ("heads", "term", "q", "k", "v", "lam", "weight")
+    for name, a, b in zip(names, eager, compiled, strict=True):
+        torch.testing.assert_close(b, a, atol=1e-5, rtol=1e-5, msg=f"{name} differs")
+
+
+def _core_outputs(n: int, m: int) -> list[torch.Tensor]:
+    """The core's forward and backward outputs on fixed pair-major inputs, with a mask."""
+    g = torch.Generator().manual_seed(3)
+    pairs, f = 5, 2 * E
+    q, k = torch.randn(pairs, 2, n, E, generator=g), torch.randn(pairs, 2, m, E, generator=g)
+    v, mask = torch.randn(pairs, m, f, generator=g), torch.randn(pairs, 1, 1, m, generator=g)
+    maps, neg_lse = torch.empty(pairs, 2, n, f), torch.empty(pairs, 2, n, 1)
+    ops = native_core.core()
+    ops.forward(q, k, v, mask, True, 16, maps, neg_lse)
+    grad_maps = torch.randn(pairs, 2, n, f, generator=g)
+    neg_dot = -(grad_maps * maps).sum(dim=-1, keepdim=True)
+    grads = [torch.empty_like(q), torch.empty_like(k), torch.empty_like(v)]
+    ops.backward(q, k, v, mask, True, neg_lse, grad_maps, neg_dot, E**-0.5, 16, *grads)
+    return [maps, neg_lse, *grads]
+
+
+@needs_compiler
+def test_the_core_does_not_depend_on_the_thread_count() -> None:
+    """Each (pair, tile) of the forward and each pair of the backward is one thread's alone:
+    no sum is split between threads, so 1 and 2 threads give the same bits."""
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        single = _core_outputs(70, 70)
+        torch.set_num_threads(max(2, threads))
+        multi = _core_outputs(70, 70)
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(single, multi, strict=True):
+        assert torch.equal(a, b)
+
+
+@needs_compiler
+def test_bad_inputs_get_a_clear_error() -> None:
+    ops = native_core.core()
+    q, k = torch.randn(1, 2, 4, 8, dtype=torch.float64), torch.randn(1, 2, 4, 8)
+    v = torch.randn(1, 4, 16)
+    maps, lse = torch.empty(1, 2, 4, 16), torch.empty(1, 2, 4, 1)
+    with pytest.raises(RuntimeError, match="float32 CPU tensors only"):
+        ops.forward(q, k, v, None, False, 16, maps, lse)
+    with pytest.raises(RuntimeError, match=r"expected q \(P, 2, n, e\)"):
+        ops.forward(q.float(), k, torch.randn(1, 5, 16), None, False, 16, maps, lse)
+    with pytest.raises(ValueError, match="float32 on the CPU"):
+        _run_float64_compiled()
+
+
+def _run_float64_compiled() -> None:
+    q, k, v, lam, _ = _inputs(4, 4)
+    differential_pairs_shared_softmax(q.double(), k.double(), v.double(), lam, core="compiled")
+
+
+@needs_compiler
+def test_a_build_is_reused_and_leaves_no_partial_file(tmp_path: Path) -> None:
+    first = native_core.build(tmp_path)
+    stamp = first.stat().st_mtime_ns
+    assert native_core.build(tmp_path) == first
+    assert first.stat().st_mtime_ns == stamp  # not rebuilt
+    assert [p.name for p in tmp_path.iterdir()] == [first.name]
+
+
+@needs_compiler
+def test_a_failed_build_reports_the_compiler_output(tmp_path, monkeypatch) -> None:
+    broken = tmp_path / "broken.cpp"
+    broken.write_text("this is not C++;\n")
+    monkeypatch.setattr(native_core, "SOURCE", broken)
+    with pytest.raises(RuntimeError, match=r"compiling broken\.cpp failed") as error:
+        native_core.build(tmp_path / "cache")
+    assert "error" in str(error.value)
+    assert not any((tmp_path / "cache").iterdir())  # the partial output is removed
+
+
+_PROBE = """
+import json, torch
+from ampattention import native_core
+from ampattention import AmpAttention
+layer = AmpAttention(16, 2)
+layer(torch.randn(1, 5, 16)).sum().backward()  # runs, on the eager blocks
+status = native_core.status()
+print(json.dumps({"available": status.available, "reason": status.reason}))
+"""
+
+
+@pytest.mark.parametrize(
+    ("env", "expected", "warns"),
+    [
+        ({"CXX": "no-such-compiler-anywhere"}, "no C++ compiler found (set CXX", True),
+        ({"AMPATTENTION_NATIVE": "0"}, "turned off by AMPATTENTION_NATIVE=0", False),
+    ],
+)
+def test_without_the_core_the_layer_runs_and_says_why(tmp_path, env, expected, warns) -> None:
+    environment = dict(os.environ, AMPATTENTION_CACHE_DIR=str(tmp_path), **env)
+    result = subprocess.run(
+        [sys.executable, "-c", _PROBE], capture_output=True, text=True, env=environment, check=True
+    )
+    status = json.loads(result.stdout.strip().splitlines()[-1])
+    assert status["available"] is False
+    assert status["reason"].startswith(expected)
+    warning = "the compiled CPU core is unavailable"
+    assert (warning in result.stderr) == warns, result.stderr
+    assert result.stderr.count(warning) <= 1  # once per process
+    assert not any(tmp_path.iterdir())  # nothing was built
+
+
+def test_the_compiler_is_the_one_cxx_names(monkeypatch) -> None:
+    monkeypatch.setenv("CXX", "no-such-compiler-anywhere")
+    assert native_core._compiler() is None
+    monkeypatch.delenv("CXX")
+    assert native_core._compiler() == next(
+        (found for name in ("c++", "g++", "clang++") if (found := shutil.which(name))), None
+    )
