@@ -79,8 +79,6 @@ def test_the_core_builds_and_loads_where_a_compiler_exists() -> None:
     ("n", "m", "is_causal"), [(37, 29, False), (200, 200, True), (5, 61, False)]
 )
 def test_compiled_core_matches_the_eager_blocks(mask_name, n, m, is_causal) -> None:
-    if is_causal and n != m:
-        pytest.skip("causal needs n == m here")
     mask = _masks(n, m)[mask_name]
     weights = torch.ones(B, n)
     weights[1, -4:] = 0.0  # padded queries, not counted in the CMRR mean
@@ -133,13 +131,9 @@ def test_bad_inputs_get_a_clear_error() -> None:
         ops.forward(q, k, v, None, False, 16, maps, lse)
     with pytest.raises(RuntimeError, match=r"expected q \(P, 2, n, e\)"):
         ops.forward(q.float(), k, torch.randn(1, 5, 16), None, False, 16, maps, lse)
-    with pytest.raises(ValueError, match="float32 on the CPU"):
-        _run_float64_compiled()
-
-
-def _run_float64_compiled() -> None:
     q, k, v, lam, _ = _inputs(4, 4)
-    differential_pairs_shared_softmax(q.double(), k.double(), v.double(), lam, core="compiled")
+    with pytest.raises(ValueError, match="float32 on the CPU"):
+        differential_pairs_shared_softmax(q.double(), k.double(), v.double(), lam, core="compiled")
 
 
 @needs_compiler

@@ -232,6 +232,8 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
         k = pairs_first(k.to(precision))  # (P, 2, m, e)
         v = v.to(precision).transpose(1, 2).reshape(pairs, m, f)  # (P, m, f), a copy
         mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
+        if settings.native_rows is not None and mask is not None and mask.stride(-1) != 1:
+            mask = mask.contiguous()  # the compiled core reads the keys' axis densely
         lam, blocks = settings.lam, settings.blocks
         scaled_weight = None
         if settings.with_norm:
@@ -253,8 +255,6 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
             blocks.pair_ranges(pairs),
             strict=False,
         )
-        if mask is not None and mask.stride(-1) != 1:
-            mask = mask.contiguous()
         if settings.native_rows is not None:  # every pair's maps in one call of the core
             native_core.core().forward(
                 q, k, v, mask, settings.is_causal, settings.native_rows, per_map, neg_log_sum_exp
