@@ -3,7 +3,9 @@ independent of the thread count, built once into its cache, and a clear fallback
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -142,7 +144,102 @@ def test_a_build_is_reused_and_leaves_no_partial_file(tmp_path: Path) -> None:
     stamp = first.stat().st_mtime_ns
     assert native_core.build(tmp_path) == first
     assert first.stat().st_mtime_ns == stamp  # not rebuilt
-    assert [p.name for p in tmp_path.iterdir()] == [first.name]
+    digest = native_core.digest_path(first)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([first.name, digest.name])
+
+
+# A stand-in for the core, so that the digest tests compile in a second, not a minute.
+_TINY_SOURCE = 'extern "C" int ampattention_tiny_core() { return 7; }\n'
+# A library someone else put at the cache path: loading it runs its constructor, which leaves
+# a mark on disk, so a test sees whether it was ever loaded.
+_PLANTED_SOURCE = """
+#include <cstdio>
+__attribute__((constructor)) static void planted() {
+    if (FILE* f = std::fopen("MARKER", "w")) std::fclose(f);
+}
+"""
+
+
+@pytest.fixture
+def tiny_core(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The module builds a tiny source into a fresh cache; returns the library's cache path."""
+    source = tmp_path / "tiny_core.cpp"
+    source.write_text(_TINY_SOURCE)
+    monkeypatch.setattr(native_core, "SOURCE", source)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("AMPATTENTION_CACHE_DIR", str(cache))
+    compiler = native_core._compiler()
+    return cache / f"shared_softmax_core-{native_core._fingerprint(compiler)}.so"
+
+
+def _plant(path: Path, marker: Path) -> bytes:
+    """Compile, at ``path``, a library that creates ``marker`` when it is loaded."""
+    source = path.parent / "planted.cpp"
+    source.write_text(_PLANTED_SOURCE.replace("MARKER", str(marker)))
+    subprocess.run(
+        [native_core._compiler(), "-shared", "-fPIC", str(source), "-o", str(path)], check=True
+    )
+    source.unlink()
+    return path.read_bytes()
+
+
+def _digest_line(library: Path) -> str:
+    return f"{hashlib.sha256(library.read_bytes()).hexdigest()}  {library.name}\n"
+
+
+@needs_compiler
+def test_a_build_records_the_digest_of_the_library_beside_it(tiny_core: Path) -> None:
+    library = native_core.build()
+    assert library == tiny_core
+    assert native_core.digest_path(library).read_text() == _digest_line(library)
+    assert not [p for p in library.parent.iterdir() if p.name.startswith(".")]  # no temporaries
+
+
+@needs_compiler
+@pytest.mark.parametrize("digest", ["none", "another file's", "garbage"])
+def test_a_library_its_build_did_not_vouch_for_is_rebuilt_not_loaded(
+    tiny_core: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture, digest: str
+) -> None:
+    """A library at the predicted cache path with no digest, or a digest that is not its own,
+    is never loaded: the core is built again over it, and that build is what loads."""
+    marker = tmp_path / "planted-library-was-loaded"
+    tiny_core.parent.mkdir()
+    planted = _plant(tiny_core, marker)
+    recorded = tiny_core.with_name(tiny_core.name + ".sha256")  # where the docs say it is
+    if digest == "another file's":
+        recorded.write_text(f"{hashlib.sha256(b'something else').hexdigest()}  {tiny_core.name}\n")
+    elif digest == "garbage":
+        recorded.write_text("not a digest\n")
+    with caplog.at_level(logging.WARNING, logger="ampattention.native_core"):
+        status = native_core._load()
+    assert not marker.exists(), "the planted library was loaded"
+    assert status.available, status.reason
+    assert status.library == tiny_core
+    assert tiny_core.read_bytes() != planted  # rebuilt from the (tiny) source
+    assert recorded.read_text() == _digest_line(tiny_core)
+    assert "building it again instead of loading it" in caplog.text
+
+
+@needs_compiler
+def test_a_library_swapped_after_its_build_is_not_loaded(
+    tiny_core: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The digest is checked again right before loading: a library that a build returned but
+    that no longer matches (replaced in between, and again on the retry) is refused, and the
+    kernel falls back with the reason."""
+    marker = tmp_path / "planted-library-was-loaded"
+    built = native_core.build()
+
+    def build_then_swap(directory: Path | None = None) -> Path:
+        _plant(built, marker)  # after the "build": the digest on disk is the real build's
+        return built
+
+    monkeypatch.setattr(native_core, "build", build_then_swap)
+    status = native_core._load()
+    assert not marker.exists(), "the swapped-in library was loaded"
+    assert not status.available
+    assert status.reason.startswith("not loaded: ")
+    assert "does not match the digest its build wrote" in status.reason
 
 
 @needs_compiler

@@ -13,15 +13,24 @@ the kernel then runs its eager blocks, the same function in PyTorch calls.
   features, since it is built for this CPU), so a change of any of them builds a new one.
   Builds go to a temporary file first and are renamed into place: a half-written library is
   never loaded, and concurrent first uses (test workers) each finish or reuse a whole one.
+* Digest: beside each library its build writes ``<library>.sha256`` (the library's SHA-256,
+  in ``sha256sum`` format, replaced atomically) before renaming the library into place. A
+  library is loaded only when its bytes hash to that digest; one without a digest file or
+  with another digest (a file put there by other means, a truncated or changed one, the
+  loser of two concurrent builds) is not loaded but rebuilt, with a log message. This proves
+  that the file is the one a build of this module wrote, unchanged since; it does not stop
+  someone who can write to the cache directory, who can write a digest too, so keep the
+  cache your own.
 * ``AMPATTENTION_NATIVE=0`` turns it off (the eager blocks run); ``CXX`` picks the compiler.
 
-Nothing is downloaded; the only file loaded is the one this module compiled from the shipped
-source.
+Nothing is downloaded; the only file loaded is one this module compiled from the shipped
+source and recorded the digest of.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import platform
 import shutil
@@ -34,7 +43,10 @@ from pathlib import Path
 
 import torch
 
+logger = logging.getLogger(__name__)
+
 SOURCE = Path(__file__).with_name("csrc") / "shared_softmax_core.cpp"
+DIGEST_SUFFIX = ".sha256"
 _NAMESPACE = "ampattention_shared_softmax"
 _FLAGS = ("-O3", "-march=native", "-std=c++20", "-shared", "-fPIC", "-fopenmp")
 
@@ -122,16 +134,78 @@ def _fingerprint(compiler: str) -> str:
     return digest.hexdigest()[:20]
 
 
+def digest_path(library: Path) -> Path:
+    """Where the build of ``library`` records its digest."""
+    return library.with_name(library.name + DIGEST_SUFFIX)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _recorded_digest(library: Path) -> str | None:
+    """The digest the library's build wrote beside it, or None when there is none readable."""
+    try:
+        text = digest_path(library).read_text(encoding="ascii")
+    except (OSError, UnicodeDecodeError):
+        return None
+    fields = text.split()
+    if len(fields) != 2 or fields[1] != library.name or len(fields[0]) != 64:
+        return None
+    return fields[0]
+
+
+def _why_not_verified(library: Path) -> str | None:
+    """None when ``library`` exists and hashes to the digest its build recorded; else why not."""
+    if not library.exists():
+        return "no library"
+    recorded = _recorded_digest(library)
+    if recorded is None:
+        return f"{library} has no digest written by its build ({digest_path(library).name})"
+    try:
+        actual = _sha256(library)
+    except OSError as error:
+        return f"{library} cannot be read: {error}"
+    if actual != recorded:
+        return f"{library} does not match the digest its build wrote (sha256 {actual[:12]}…)"
+    return None
+
+
+def _write_digest(library: Path, digest: str) -> None:
+    """Write ``library``'s digest file in one step (temporary file, fsync, rename)."""
+    target = digest_path(library)
+    handle, partial = tempfile.mkstemp(dir=target.parent, prefix=".digest-", suffix=".sha256")
+    try:
+        with os.fdopen(handle, "w", encoding="ascii") as file:
+            file.write(f"{digest}  {library.name}\n")
+            file.flush()
+            os.fsync(file.fileno())
+        os.chmod(partial, 0o644)  # mkstemp's 0600 would hide it from whoever may read the cache
+        os.replace(partial, target)
+    finally:
+        if os.path.exists(partial):
+            os.unlink(partial)
+
+
 def build(directory: Path | None = None) -> Path:
-    """Compile the core into ``directory`` (the cache by default) unless it is there; return
-    the library's path. Raises RuntimeError with the compiler's output when the build fails."""
+    """Compile the core into ``directory`` (the cache by default) unless a verified build is
+    there; return the library's path. A library there without its build's digest, or with
+    another one, is compiled again (see the module docstring). Raises RuntimeError with the
+    compiler's output when the build fails."""
     compiler = _compiler()
     if compiler is None:
         raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
     directory = directory or cache_dir()
     library = directory / f"shared_softmax_core-{_fingerprint(compiler)}.so"
-    if library.exists():
+    problem = _why_not_verified(library)
+    if problem is None:
         return library
+    if library.exists():
+        logger.warning("ampattention: %s; building it again instead of loading it", problem)
     directory.mkdir(parents=True, exist_ok=True)
     handle, partial = tempfile.mkstemp(dir=directory, prefix=".building-", suffix=".so")
     os.close(handle)
@@ -143,6 +217,9 @@ def build(directory: Path | None = None) -> Path:
             raise RuntimeError(
                 f"compiling {SOURCE.name} failed ({compiler}):\n{result.stderr[-4000:]}"
             )
+        # The digest goes first: a process that looks in between sees the old library (if
+        # any) with the new digest, which does not match, so it builds rather than loads.
+        _write_digest(library, _sha256(Path(partial)))
         os.replace(partial, library)  # atomic: readers see no library or a whole one
     finally:
         if os.path.exists(partial):
@@ -156,11 +233,19 @@ def _load() -> NativeStatus:
     if platform.system() != "Linux":
         return NativeStatus(False, f"built only on Linux, not {platform.system()}")
     try:
-        library = build()
-        torch.ops.load_library(str(library))
+        # Checked again just before loading: between a build and here, another process may
+        # have replaced the library or its digest (two first uses building at once end with
+        # one's digest beside the other's library when their builds differ by a byte). Such a
+        # pair is built once more; what still fails the check is never loaded.
+        for _ in range(2):
+            library = build()
+            problem = _why_not_verified(library)
+            if problem is None:
+                torch.ops.load_library(str(library))
+                return NativeStatus(True, "compiled", library)
     except (RuntimeError, OSError) as error:
         return NativeStatus(False, str(error))
-    return NativeStatus(True, "compiled", library)
+    return NativeStatus(False, f"not loaded: {problem}")
 
 
 def status() -> NativeStatus:
