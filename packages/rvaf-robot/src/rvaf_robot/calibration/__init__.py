@@ -17,6 +17,7 @@ from rvaf_robot.calibration.errors import (
     CalibrationError,
     CalibrationFileError,
     CalibrationRejectedError,
+    InvalidBoardError,
     TooFewViewsError,
 )
 from rvaf_robot.calibration.hand_eye import (
@@ -41,6 +42,7 @@ __all__ = [
     "CameraCalibration",
     "Checkerboard",
     "HandEyeResult",
+    "InvalidBoardError",
     "TooFewViewsError",
     "calibrate_eye_in_hand",
     "calibrate_eye_to_hand",

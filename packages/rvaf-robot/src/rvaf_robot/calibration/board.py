@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rvaf_robot.calibration.errors import InvalidBoardError
+
 
 @dataclass(frozen=True)
 class Checkerboard:
@@ -29,22 +31,36 @@ class Checkerboard:
     square: float  # side of one square, metres
 
     def __post_init__(self) -> None:
-        corners = tuple(self.inner_corners)
-        if len(corners) != 2 or not all(
-            isinstance(n, int | np.integer) and not isinstance(n, bool) for n in corners
+        corners = self.inner_corners
+        if (
+            isinstance(corners, str | bytes)
+            or not hasattr(corners, "__len__")
+            or len(corners) != 2
+            or not all(isinstance(n, int | np.integer) and not isinstance(n, bool) for n in corners)
         ):
-            raise ValueError(f"inner_corners must be two integers (cols, rows), got {corners!r}")
+            raise InvalidBoardError(
+                f"inner_corners must be two integers (cols, rows), got {corners!r}"
+            )
         cols, rows = (int(n) for n in corners)
+        # Fewer than 3 corners on a side leave too little of a grid for OpenCV's detector to
+        # tell apart from background, and for solvePnP to fix the board's pose.
         if cols < 3 or rows < 3:
-            raise ValueError(f"a board needs at least 3×3 inner corners, got {cols}×{rows}")
+            raise InvalidBoardError(f"a board needs at least 3×3 inner corners, got {cols}×{rows}")
         if (cols + rows) % 2 == 0:
-            raise ValueError(
+            raise InvalidBoardError(
                 f"inner corners {cols}×{rows}: cols + rows must be odd (e.g. 7×6 or 9×6); "
                 "otherwise the board looks the same turned by 180° and its origin is ambiguous"
             )
-        square = float(self.square)
+        square = self.square
+        if not isinstance(square, int | float | np.integer | np.floating) or isinstance(
+            square, bool
+        ):
+            raise InvalidBoardError(f"square must be a number of metres, got {square!r}")
+        square = float(square)
         if not math.isfinite(square) or not 0.0 < square < 1.0:
-            raise ValueError(f"square must be a side length in metres in (0, 1), got {square}")
+            raise InvalidBoardError(
+                f"square must be a side length in metres in (0, 1), got {square}"
+            )
         object.__setattr__(self, "inner_corners", (cols, rows))
         object.__setattr__(self, "square", square)
 

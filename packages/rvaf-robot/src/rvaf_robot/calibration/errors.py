@@ -11,6 +11,11 @@ class CalibrationError(ValueError):
     """Calibration could not be done, or its result is not good enough to use."""
 
 
+class InvalidBoardError(CalibrationError):
+    """A board description that no printed checkerboard can match, or that makes its pose
+    ambiguous (too few corners, an even corner sum, a square that is not a positive length)."""
+
+
 class BoardNotFoundError(CalibrationError):
     """No checkerboard of the expected size in the image."""
 
