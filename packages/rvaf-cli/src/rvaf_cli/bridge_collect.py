@@ -33,7 +33,7 @@ from rvaf_robot.deploy import DeployConfig, run_deploy
 from rvaf_robot.kinematics import ArmKinematics
 from rvaf_robot.recording.bridge_recorder import BridgeRecorder
 from rvaf_robot.recording.episode import RecordedEpisode, build_episode
-from rvaf_robot.robot_config import RobotConfig
+from rvaf_robot.robot_config import RobotConfig, RobotConfigError
 
 CREATOR = "rvaf collect --robot (bridge recorder)"
 TAIL_S = 0.3  # seconds recorded after the last motion, so the final frames are at rest
@@ -195,7 +195,7 @@ def collect_sim_over_bridge(
 
 
 def collect_real_over_bridge(
-    robot_file: Path,
+    robot_file: Path | RobotConfig,
     task: str,
     instruction: str,
     episodes: int,
@@ -206,10 +206,13 @@ def collect_real_over_bridge(
     echo: Callable[[str], None] = print,
 ) -> BridgeCollectReport:
     """Teach ``episodes`` demonstrations by hand; keys: Enter = start/stop, then k(eep),
-    d(iscard) or r(e-record); q quits (the episode in progress is not kept)."""
-    robot = RobotConfig.load(robot_file)
+    d(iscard) or r(e-record); q quits (the episode in progress is not kept).
+
+    ``robot_file``: the robot file, or the ``RobotConfig`` a caller already loaded from it (to
+    refuse a bad file before asking anything else)."""
+    robot = robot_file if isinstance(robot_file, RobotConfig) else RobotConfig.load(robot_file)
     if not robot.cameras:
-        raise ValueError(f"{robot_file}: name the 'cameras' to record")
+        raise RobotConfigError(f"robot {robot.robot!r}: name the 'cameras' to record")
     report = BridgeCollectReport(out)
     kinematics = ArmKinematics()
     with ZenohArm(

@@ -77,6 +77,9 @@ def collect_command(
 ) -> None:
     """Record demonstrations into a dataset (resumable): scripted in simulation, or from the
     bridge with --robot."""
+    from rvaf_cli.errors import fail, refused
+    from rvaf_cli.output_checks import OutputPathError, check_dataset_output
+    from rvaf_core.dataset import DatasetError
     from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.collect import CollectConfig, collect
     from rvaf_sim.simulation import SimConfig
@@ -102,8 +105,13 @@ def collect_command(
         for name in names:
             get_task(name)
     except (UnknownTaskError, ValueError) as error:
-        raise typer.BadParameter(str(error)) from None
-    report = collect(config)
+        fail(str(error))
+    rig = config.sim.rig
+    # Everything about --out is checked before the first episode is recorded (and before the
+    # writer makes a directory), so that a refusal leaves the file system as it was.
+    with refused(DatasetError, OutputPathError):
+        check_dataset_output(out, cameras=rig.cameras, image_size=(rig.height, rig.width))
+        report = collect(config)
     typer.echo(
         f"{len(report.written)} episodes written, {report.skipped_existing} already there, "
         f"{len(report.failed)} failed, in {report.out}"
@@ -123,32 +131,51 @@ def _collect_from_bridge(
     seed: int,
     instruction: str | None,
 ) -> None:
-    from rvaf_cli.bridge_collect import collect_real_over_bridge, collect_sim_over_bridge
+    from rvaf_cli.errors import fail, refused
+    from rvaf_cli.output_checks import OutputPathError, check_dataset_output
+    from rvaf_core.dataset import DatasetError
+    from rvaf_robot.robot_config import RobotConfig, RobotConfigError
+    from rvaf_sim.camera_rig import CameraRigConfig
     from rvaf_sim.tasks.registry import UnknownTaskError, get_task
 
     if robot == "sim":
         try:
+            rig = CameraRigConfig(cameras=cameras)
             for name in tasks:
                 get_task(name)
-        except UnknownTaskError as error:
-            raise typer.BadParameter(str(error)) from None
-        report = collect_sim_over_bridge(
-            tuple(tasks), episodes, out, cameras=cameras, seed_offset=seed, echo=typer.echo
-        )
+        except (UnknownTaskError, ValueError) as error:
+            fail(str(error))
+        with refused(DatasetError, OutputPathError):
+            check_dataset_output(out, cameras=rig.cameras, image_size=(rig.height, rig.width))
+        from rvaf_cli.bridge_collect import collect_sim_over_bridge
+
+        with refused(DatasetError):
+            report = collect_sim_over_bridge(
+                tuple(tasks), episodes, out, cameras=cameras, seed_offset=seed, echo=typer.echo
+            )
     else:
         if len(tasks) != 1 or instruction is None:
-            raise typer.BadParameter("a real robot records one --tasks NAME with an --instruction")
+            fail("a real robot records one --tasks NAME with an --instruction")
+        # The robot file and --out are checked before the robot is connected; the image size
+        # is known only from the first frame, so the writer checks that one itself.
+        with refused(RobotConfigError, DatasetError, OutputPathError):
+            config = RobotConfig.load(Path(robot))
+            if not config.cameras:
+                raise RobotConfigError(f"robot file {robot}: name the 'cameras' to record")
+            check_dataset_output(out, cameras=config.cameras)
+        from rvaf_cli.bridge_collect import collect_real_over_bridge
         from rvaf_sim.scene import SCENE_BOUNDS
 
-        report = collect_real_over_bridge(
-            Path(robot),
-            tasks[0],
-            instruction,
-            episodes,
-            out,
-            scene_bounds=SCENE_BOUNDS,
-            echo=typer.echo,
-        )
+        with refused(DatasetError):
+            report = collect_real_over_bridge(
+                config,
+                tasks[0],
+                instruction,
+                episodes,
+                out,
+                scene_bounds=SCENE_BOUNDS,
+                echo=typer.echo,
+            )
     typer.echo(
         f"{len(report.written)} episodes written, {report.skipped_existing} already there, "
         f"{len(report.failed)} failed, in {out}; {report.dropped_frames} frames dropped "
