@@ -20,13 +20,17 @@ from rvaf_robot.arm.interface import ArmTimeoutError
 from rvaf_robot.arm.zenoh_arm import ZenohArm
 from rvaf_robot.bridge.observer import CameraObserver, SimStatusWatcher
 from rvaf_robot.bridge.policy_service import RemotePolicy
-from rvaf_robot.bridge.session import free_loopback_endpoint
+from rvaf_robot.bridge.session import BridgeConfigError, check_endpoint, free_loopback_endpoint
 from rvaf_robot.deploy import DeployConfig, DeployResult, StepRecord, run_deploy
 from rvaf_robot.kinematics import ArmKinematics
 from rvaf_robot.robot_config import RobotConfig
 
 SIM_CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")  # rvaf_sim's rig
 SIM_START_TIMEOUT = 90.0  # s for the child to import MuJoCo, build the scene and publish
+
+
+class DeployRequestError(ValueError):
+    """A deploy request that cannot run as given: the message names the option and why."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,47 @@ class DeployRequest:
     max_steps: int = 25
     endpoint: str | None = None
     device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        chosen = [self.checkpoint is not None, self.policy_endpoint is not None, self.expert]
+        if sum(chosen) != 1:
+            raise DeployRequestError(
+                "give exactly one of --checkpoint, --policy-endpoint, --expert"
+            )
+        if self.expert and self.robot != "sim":
+            raise DeployRequestError("--expert needs --robot sim (it reads the simulator's state)")
+        if self.max_steps < 1:
+            raise DeployRequestError(f"--max-steps must be at least 1, got {self.max_steps}")
+
+
+def check_deploy_request(request: DeployRequest) -> RobotConfig:
+    """The robot the request deploys on, after checking everything that can be checked without
+    starting anything: the robot file (``RobotConfigError``), a simulated robot's task and
+    endpoint, the policy endpoint and that the checkpoint directory exists
+    (``DeployRequestError``)."""
+    if request.policy_endpoint is not None:
+        try:
+            check_endpoint(request.policy_endpoint)
+        except BridgeConfigError as error:
+            raise DeployRequestError(f"--policy-endpoint: {error}") from None
+    if request.checkpoint is not None and not Path(request.checkpoint).is_dir():
+        raise DeployRequestError(f"--checkpoint {request.checkpoint}: no such checkpoint directory")
+    if request.robot != "sim":
+        return RobotConfig.load(Path(request.robot))
+    from rvaf_sim.tasks.registry import UnknownTaskError, get_task
+
+    try:
+        get_task(request.task)
+    except UnknownTaskError as error:
+        raise DeployRequestError(f"--task: {error}") from None
+    endpoint = request.endpoint or free_loopback_endpoint()
+    try:
+        check_endpoint(endpoint, listen=True)  # the simulated robot started here listens on it
+    except BridgeConfigError as error:
+        raise DeployRequestError(f"--endpoint: {error}") from None
+    # A simulated robot started here talks plain loopback; for TLS start `rvaf sim-robot
+    # --zenoh-config ...` yourself and deploy with a robot file (docs/examples/zenoh-tls).
+    return RobotConfig(robot="sim", endpoints=(endpoint,), cameras=SIM_CAMERAS)
 
 
 @dataclass(frozen=True)
@@ -124,24 +169,31 @@ def _describe(record: StepRecord) -> str:
     )
 
 
-def run_deploy_session(request: DeployRequest, echo: Callable[[str], None] = print) -> DeployResult:
+def run_deploy_session(
+    request: DeployRequest,
+    echo: Callable[[str], None] = print,
+    *,
+    robot: RobotConfig | None = None,
+) -> DeployResult:
+    """Deploy as ``request`` says; ``robot``: what :func:`check_deploy_request` returned for it
+    (checked here when not given). A checkpoint that cannot be loaded is a
+    ``DeployRequestError``, raised before a simulated robot is started."""
     is_sim = request.robot == "sim"
-    if is_sim:
-        endpoint = request.endpoint or free_loopback_endpoint()
-        # A simulated robot started here talks plain loopback; for TLS start `rvaf sim-robot
-        # --zenoh-config ...` yourself and deploy with a robot file (docs/examples/zenoh-tls).
-        robot = RobotConfig(robot="sim", endpoints=(endpoint,), cameras=SIM_CAMERAS)
-    else:
-        robot = RobotConfig.load(Path(request.robot))
+    if robot is None:
+        robot = check_deploy_request(request)
     extra = (request.policy_endpoint,) if request.policy_endpoint else ()
     arm = ZenohArm(robot.keys, robot.bridge(extra), node=robot.controller, arm_node=robot.arm_node)
 
     policy_label = "scripted expert (privileged simulator state, not a learned policy)"
     policy = None
     if request.checkpoint is not None:
+        from rvaf_model.checkpoint import CheckpointError
         from rvaf_model.policy import RVAFPolicy
 
-        policy = RVAFPolicy.from_checkpoint(request.checkpoint, device=request.device)
+        try:
+            policy = RVAFPolicy.from_checkpoint(request.checkpoint, device=request.device)
+        except CheckpointError as error:
+            raise DeployRequestError(f"--checkpoint: {error}") from None
         policy_label = f"RVAF checkpoint {request.checkpoint}"
     elif request.policy_endpoint is not None:
         policy_label = f"remote policy server at {request.policy_endpoint}"

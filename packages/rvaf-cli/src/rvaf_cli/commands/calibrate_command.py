@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from rvaf_robot.calibration import Checkerboard
 
 
 def calibrate_command(
@@ -27,22 +30,42 @@ def calibrate_command(
     height: Annotated[int, typer.Option("--height", min=48, help="Sim only: image height.")] = 480,
     seed: Annotated[int, typer.Option("--seed", help="Sim only: seed of the board poses.")] = 0,
     board_corners: Annotated[
-        tuple[int, int], typer.Option("--board-corners", help="Real: inner corners (cols rows).")
+        tuple[int, int],
+        typer.Option(
+            "--board-corners",
+            help="Inner corners of the board (cols rows; cols + rows odd); in simulation the "
+            "board fixed to the gripper is made to this size.",
+        ),
     ] = (7, 6),
-    square: Annotated[float, typer.Option("--square", help="Real: square side, metres.")] = 0.025,
+    square: Annotated[
+        float, typer.Option("--square", help="Side of one square, metres (sim: likewise).")
+    ] = 0.025,
 ) -> None:
     """Calibrate a fixed camera to the robot base with a checkerboard held by the gripper.
 
     Prints the camera's pose and reprojection error and writes the calibration file. With
     --robot sim the simulator runs in this process, not over the bridge (the bridge's simulated
-    robot has no board yet): the scene gets a checkerboard fixed to the gripper, the arm is
-    posed by inverse kinematics (joint positions set directly, no motion) so that the board
-    faces the camera from varied angles, and the camera is rendered at --width × --height.
+    robot has no board yet): the scene gets a checkerboard of --board-corners and --square
+    fixed to the gripper, the arm is posed by inverse kinematics (joint positions set directly,
+    no motion) so that the board faces the camera from varied angles, and the camera is
+    rendered at --width × --height.
     With a robot file, the arm (board in the gripper) is moved by hand between views and each
     view is taken when you press Enter, over the bridge.
     """
+    from rvaf_cli.errors import fail, refused
+    from rvaf_cli.output_checks import OutputPathError, check_output_file
+    from rvaf_robot.calibration import Checkerboard, InvalidBoardError
+
+    # The board and --out are checked before anything runs (the simulated views take seconds,
+    # the real ones a person's time), in both modes.
+    try:
+        board = Checkerboard(inner_corners=board_corners, square=square)
+    except InvalidBoardError as error:
+        fail(f"--board-corners {board_corners[0]} {board_corners[1]} --square {square}: {error}")
+    with refused(OutputPathError):
+        check_output_file(out, "--out")
     if robot != "sim":
-        _calibrate_real(Path(robot), camera, views, out, max_rms, board_corners, square)
+        _calibrate_real(Path(robot), camera, views, out, max_rms, board)
         return
     import numpy as np
 
@@ -60,7 +83,9 @@ def calibrate_command(
             param_hint="--camera",
         )
     typer.echo(f"posing the simulated arm for {views} views of the board from {camera!r}…")
-    collected = simulated_calibration_views(camera, views, width=width, height=height, seed=seed)
+    collected = simulated_calibration_views(
+        camera, views, width=width, height=height, seed=seed, board=board
+    )
     if len(collected.views) < views:
         typer.echo(
             f"  only {len(collected.views)} of {views} poses were reachable with the board "
@@ -76,7 +101,8 @@ def calibrate_command(
     except CalibrationError as error:
         typer.echo(f"calibration failed: {error}", err=True)
         raise typer.Exit(1) from None
-    path = result.to_calibration(camera).save(out)
+    with refused():  # the file system's refusal, should --out have changed since the check
+        path = result.to_calibration(camera).save(out)
 
     T = result.T_base_cam
     position = ", ".join(f"{v:.4f}" for v in T[:3, 3])
@@ -103,18 +129,20 @@ def _calibrate_real(
     views: int,
     out: Path,
     max_rms: float,
-    board_corners: tuple[int, int],
-    square: float,
+    board: Checkerboard,
 ) -> None:
+    from rvaf_cli.errors import refused
     from rvaf_robot.arm.zenoh_arm import ZenohArm
+    from rvaf_robot.bridge.keys import check_name
     from rvaf_robot.bridge.observer import CameraObserver
-    from rvaf_robot.calibration import CalibrationError, Checkerboard, calibrate_eye_to_hand
+    from rvaf_robot.calibration import CalibrationError, calibrate_eye_to_hand
     from rvaf_robot.calibration.bridge_views import capture_view
     from rvaf_robot.kinematics import ArmKinematics
-    from rvaf_robot.robot_config import RobotConfig
+    from rvaf_robot.robot_config import RobotConfig, RobotConfigError
 
-    config = RobotConfig.load(robot_file)
-    board = Checkerboard(inner_corners=board_corners, square=square)
+    with refused(RobotConfigError, ValueError):
+        config = RobotConfig.load(robot_file)
+        check_name(camera, "--camera")
     kinematics = ArmKinematics()
     taken: list[tuple] = []
     intrinsics = None
@@ -146,7 +174,8 @@ def _calibrate_real(
     except CalibrationError as error:
         typer.echo(f"calibration failed: {error}", err=True)
         raise typer.Exit(1) from None
-    path = result.to_calibration(camera).save(out)
+    with refused():
+        path = result.to_calibration(camera).save(out)
     typer.echo(
         f"T_base_cam position {result.T_base_cam[:3, 3].round(4).tolist()} m, reprojection "
         f"RMS {result.rms_px:.3f} px over {result.views} views; saved to {path}"

@@ -13,6 +13,9 @@ import typer
 # rvaf_robot.bridge.session's default (not imported here, so that --help stays fast)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_POLICY_ENDPOINT = "tcp/127.0.0.1:7449"
+# The node name `rvaf deploy` queries the policy as: RobotConfig's default controller (a robot
+# file may name another; serve then needs --client with that name).
+DEFAULT_POLICY_CLIENT = "controller"
 
 ZENOH_CONFIG_HELP = "Zenoh JSON5 configuration (TLS, access control); see docs/examples/zenoh-tls."
 
@@ -57,17 +60,27 @@ def sim_robot_command(
     """Serve a MuJoCo episode on the bridge as a robot: cameras, joint state, commands."""
     _logging(verbose)
     from rvaf_cli.commands.sim_commands import split_names
-    from rvaf_robot.bridge.session import BridgeConfig
+    from rvaf_cli.errors import fail, refused
+    from rvaf_robot.bridge.keys import check_name
+    from rvaf_robot.bridge.session import BridgeConfig, BridgeConfigError
     from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.sim_robot import SimRobot
     from rvaf_sim.simulation import SimConfig
+    from rvaf_sim.tasks.registry import UnknownTaskError, get_task
 
-    rig = CameraRigConfig(cameras=tuple(split_names(cameras)) or CAMERA_NAMES)
-
+    # Everything is checked before the simulator is built and the session opened.
+    try:
+        get_task(task)
+        rig = CameraRigConfig(cameras=tuple(split_names(cameras)) or CAMERA_NAMES)
+        check_name(robot, "--robot-name")
+        check_name(controller, "--controller")
+    except (UnknownTaskError, ValueError) as error:
+        fail(str(error))
     if endpoint is None and zenoh_config is None:
         endpoint = DEFAULT_ENDPOINT
     listen = () if endpoint is None else (endpoint,)
-    bridge = BridgeConfig(listen=listen, config_file=zenoh_config)
+    with refused(BridgeConfigError):
+        bridge = BridgeConfig(listen=listen, config_file=zenoh_config)
     with SimRobot(
         task,
         seed,
@@ -110,27 +123,35 @@ def deploy_command(
 ) -> None:
     """Run a policy on a robot behind the bridge: observe → keyframe → IK → trajectory → move."""
     _logging(verbose)
-    from rvaf_cli.deploy_session import DeployRequest, run_deploy_session
-
-    chosen = [checkpoint is not None, policy_endpoint is not None, expert]
-    if sum(chosen) != 1:
-        raise typer.BadParameter("give exactly one of --checkpoint, --policy-endpoint, --expert")
-    if expert and robot != "sim":
-        raise typer.BadParameter("--expert needs --robot sim (it reads the simulator's state)")
-    request = DeployRequest(
-        robot=robot,
-        checkpoint=checkpoint,
-        policy_endpoint=policy_endpoint,
-        expert=expert,
-        instruction=instruction,
-        task=task,
-        seed=seed,
-        max_steps=max_steps,
-        endpoint=endpoint,
-        device=device,
+    from rvaf_cli.deploy_session import (
+        DeployRequest,
+        DeployRequestError,
+        check_deploy_request,
+        run_deploy_session,
     )
+    from rvaf_cli.errors import fail, refused
+    from rvaf_robot.robot_config import RobotConfigError
+
+    # The request, the robot file, the endpoints, the task and the checkpoint's presence are
+    # checked before a simulated robot is started or a model loaded.
+    with refused(DeployRequestError, RobotConfigError):
+        request = DeployRequest(
+            robot=robot,
+            checkpoint=checkpoint,
+            policy_endpoint=policy_endpoint,
+            expert=expert,
+            instruction=instruction,
+            task=task,
+            seed=seed,
+            max_steps=max_steps,
+            endpoint=endpoint,
+            device=device,
+        )
+        robot_config = check_deploy_request(request)
     try:
-        result = run_deploy_session(request, echo=typer.echo)
+        result = run_deploy_session(request, echo=typer.echo, robot=robot_config)
+    except DeployRequestError as error:  # a checkpoint that does not load
+        fail(str(error))
     except (ValueError, TimeoutError, RuntimeError) as error:
         typer.echo(f"deploy failed: {error}", err=True)
         raise typer.Exit(1) from None
@@ -158,25 +179,51 @@ def serve_command(
     zenoh_config: Annotated[Path | None, typer.Option("--zenoh-config", help=ZENOH_CONFIG_HELP)] = (
         None
     ),
+    clients: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--client",
+            help="Node allowed to query the policy (repeat for several); default "
+            f"{DEFAULT_POLICY_CLIENT!r}, the node name `rvaf deploy` uses.",
+        ),
+    ] = None,
     device: Annotated[str, typer.Option("--device")] = "cpu",
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve a checkpoint as a Zenoh queryable: observation in, keyframe action out."""
     _logging(verbose)
-    from rvaf_model.policy import RVAFPolicy
-    from rvaf_robot.bridge.keys import RobotKeys
-    from rvaf_robot.bridge.policy_service import PolicyServer
-    from rvaf_robot.bridge.session import BridgeConfig, open_session
+    from rvaf_cli.errors import fail, refused
+    from rvaf_robot.bridge.keys import RobotKeys, check_name
+    from rvaf_robot.bridge.session import BridgeConfig, BridgeConfigError
 
+    # Checked before torch is imported and the model loaded: the names, the endpoint, the file.
+    try:
+        keys = RobotKeys(robot)
+        allowed = {check_name(name, "--client") for name in clients or [DEFAULT_POLICY_CLIENT]}
+    except ValueError as error:
+        fail(str(error))
     if listen is None and zenoh_config is None:
         listen = DEFAULT_POLICY_ENDPOINT
-    policy = RVAFPolicy.from_checkpoint(checkpoint, device=device)
     endpoints = () if listen is None else (listen,)
-    session = open_session(BridgeConfig(listen=endpoints, config_file=zenoh_config))
-    server = PolicyServer(session, RobotKeys(robot), policy, label=f"rvaf checkpoint {checkpoint}")
+    with refused(BridgeConfigError):
+        bridge = BridgeConfig(listen=endpoints, config_file=zenoh_config)
+    if not checkpoint.is_dir():
+        fail(f"--checkpoint {checkpoint}: no such checkpoint directory")
+    from rvaf_model.checkpoint import CheckpointError
+    from rvaf_model.policy import RVAFPolicy
+    from rvaf_robot.bridge.policy_service import PolicyServer
+    from rvaf_robot.bridge.session import open_session
+
+    with refused(CheckpointError):
+        policy = RVAFPolicy.from_checkpoint(checkpoint, device=device)
+    with refused(ConnectionError):
+        session = open_session(bridge)
+    server = PolicyServer(
+        session, keys, policy, label=f"rvaf checkpoint {checkpoint}", clients=allowed
+    )
     typer.echo(
-        f"serving {checkpoint} on {listen or zenoh_config} as rvaf/{robot}/policy/predict; "
-        "Ctrl-C to stop"
+        f"serving {checkpoint} on {listen or zenoh_config} as rvaf/{robot}/policy/predict "
+        f"to {sorted(allowed)}; Ctrl-C to stop"
     )
     try:
         _wait_for_signal()
