@@ -457,3 +457,25 @@ def test_calibrate_refusals_are_one_line_from_the_real_command(workspace: Path) 
     assert_refused(outcome, "at least 3×3 inner corners")
     outcome = run_subprocess("collect", *COLLECT[1:], "--out", workspace / "file" / "data")
     assert_refused(outcome, "is not a directory")
+
+
+# ------------------------------------------- a robot file that is right, with no robot there
+
+
+@pytest.mark.slow  # waits for the arm's state until the connection times out
+@pytest.mark.parametrize("command", ["collect", "calibrate"])
+def test_no_robot_behind_a_good_robot_file_is_one_line_and_nothing_written(
+    workspace, inputs, command
+) -> None:
+    """Not bad input but a failure (exit code 1): still one line, and no dataset or file made."""
+    robot = robot_file(inputs)  # a loopback port nobody listens on
+    if command == "collect":
+        args = (*COLLECT, "--robot", robot, "--instruction", "reach it", "--out", workspace / "d")
+    else:
+        args = ("calibrate", "--robot", robot, "--out", workspace / "front.json")
+    outcome = run_in_process(*args)
+    assert outcome.exception is None, repr(outcome.exception)
+    assert outcome.code == 1, outcome
+    lines = outcome.stderr.splitlines()
+    assert len(lines) == 1, outcome.stderr
+    assert "no state from arm node 'arm'" in lines[0]

@@ -8,7 +8,11 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from rvaf_robot.calibration import Checkerboard
+    from rvaf_robot.kinematics import ArmKinematics
+    from rvaf_robot.robot_config import RobotConfig
 
 
 def calibrate_command(
@@ -132,18 +136,43 @@ def _calibrate_real(
     board: Checkerboard,
 ) -> None:
     from rvaf_cli.errors import refused
-    from rvaf_robot.arm.zenoh_arm import ZenohArm
+    from rvaf_robot.arm.interface import ArmError
     from rvaf_robot.bridge.keys import check_name
-    from rvaf_robot.bridge.observer import CameraObserver
     from rvaf_robot.calibration import CalibrationError, calibrate_eye_to_hand
-    from rvaf_robot.calibration.bridge_views import capture_view
     from rvaf_robot.kinematics import ArmKinematics
     from rvaf_robot.robot_config import RobotConfig, RobotConfigError
 
     with refused(RobotConfigError, ValueError):
         config = RobotConfig.load(robot_file)
         check_name(camera, "--camera")
-    kinematics = ArmKinematics()
+    try:
+        taken, intrinsics = _take_views(config, camera, views, ArmKinematics())
+    except (ArmError, TimeoutError) as error:  # no robot there, or it stopped: not bad input
+        typer.echo(f"calibration failed: {' '.join(str(error).split())}", err=True)
+        raise typer.Exit(1) from None
+    if intrinsics is None:
+        raise typer.BadParameter("no view was taken")
+    try:
+        result = calibrate_eye_to_hand(taken, board, intrinsics, max_rms_px=max_rms)
+    except CalibrationError as error:
+        typer.echo(f"calibration failed: {error}", err=True)
+        raise typer.Exit(1) from None
+    with refused():
+        path = result.to_calibration(camera).save(out)
+    typer.echo(
+        f"T_base_cam position {result.T_base_cam[:3, 3].round(4).tolist()} m, reprojection "
+        f"RMS {result.rms_px:.3f} px over {result.views} views; saved to {path}"
+    )
+
+
+def _take_views(
+    config: RobotConfig, camera: str, views: int, kinematics: ArmKinematics
+) -> tuple[list[tuple], np.ndarray | None]:
+    """The views taken by hand over the bridge (tool pose, RGB) and the camera's K."""
+    from rvaf_robot.arm.zenoh_arm import ZenohArm
+    from rvaf_robot.bridge.observer import CameraObserver
+    from rvaf_robot.calibration.bridge_views import capture_view
+
     taken: list[tuple] = []
     intrinsics = None
     with ZenohArm(
@@ -167,16 +196,4 @@ def _calibrate_real(
                 taken.append((T_base_tool, rgb))
         finally:
             observer.close()
-    if intrinsics is None:
-        raise typer.BadParameter("no view was taken")
-    try:
-        result = calibrate_eye_to_hand(taken, board, intrinsics, max_rms_px=max_rms)
-    except CalibrationError as error:
-        typer.echo(f"calibration failed: {error}", err=True)
-        raise typer.Exit(1) from None
-    with refused():
-        path = result.to_calibration(camera).save(out)
-    typer.echo(
-        f"T_base_cam position {result.T_base_cam[:3, 3].round(4).tolist()} m, reprojection "
-        f"RMS {result.rms_px:.3f} px over {result.views} views; saved to {path}"
-    )
+    return taken, intrinsics

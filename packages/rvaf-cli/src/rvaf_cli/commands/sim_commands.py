@@ -150,9 +150,13 @@ def _collect_from_bridge(
         from rvaf_cli.bridge_collect import collect_sim_over_bridge
 
         with refused(DatasetError):
-            report = collect_sim_over_bridge(
-                tuple(tasks), episodes, out, cameras=cameras, seed_offset=seed, echo=typer.echo
-            )
+            try:
+                report = collect_sim_over_bridge(
+                    tuple(tasks), episodes, out, cameras=cameras, seed_offset=seed, echo=typer.echo
+                )
+            except (TimeoutError, RuntimeError) as error:  # the simulated robot did not start
+                typer.echo(f"collect failed: {' '.join(str(error).split())}", err=True)
+                raise typer.Exit(1) from None
     else:
         if len(tasks) != 1 or instruction is None:
             fail("a real robot records one --tasks NAME with an --instruction")
@@ -164,18 +168,24 @@ def _collect_from_bridge(
                 raise RobotConfigError(f"robot file {robot}: name the 'cameras' to record")
             check_dataset_output(out, cameras=config.cameras)
         from rvaf_cli.bridge_collect import collect_real_over_bridge
+        from rvaf_robot.arm.interface import ArmError
         from rvaf_sim.scene import SCENE_BOUNDS
 
+        # Inside refused(), which would take a TimeoutError (an OSError) for bad input.
         with refused(DatasetError):
-            report = collect_real_over_bridge(
-                config,
-                tasks[0],
-                instruction,
-                episodes,
-                out,
-                scene_bounds=SCENE_BOUNDS,
-                echo=typer.echo,
-            )
+            try:
+                report = collect_real_over_bridge(
+                    config,
+                    tasks[0],
+                    instruction,
+                    episodes,
+                    out,
+                    scene_bounds=SCENE_BOUNDS,
+                    echo=typer.echo,
+                )
+            except (ArmError, TimeoutError) as error:  # no robot there, or it stopped
+                typer.echo(f"collect failed: {' '.join(str(error).split())}", err=True)
+                raise typer.Exit(1) from None
     typer.echo(
         f"{len(report.written)} episodes written, {report.skipped_existing} already there, "
         f"{len(report.failed)} failed, in {out}; {report.dropped_frames} frames dropped "
