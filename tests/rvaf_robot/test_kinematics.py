@@ -51,6 +51,18 @@ def test_forward_matches_mujoco(kinematics: ArmKinematics, rng: np.random.Genera
         np.testing.assert_allclose(T[:3, :3], data.site_xmat[site].reshape(3, 3), atol=1e-5)
 
 
+def test_vectorised_tool_positions_match_placo(
+    kinematics: ArmKinematics, rng: np.random.Generator
+) -> None:
+    """The arm node checks trajectories with ``tool_positions``: it must be ``forward``."""
+    q = np.stack([_random_q(kinematics, rng) for _ in range(200)])
+    expected = np.stack([kinematics.forward(row)[:3, 3] for row in q])
+    np.testing.assert_allclose(kinematics.tool_positions(q), expected, atol=1e-12)
+    assert kinematics.tool_positions(q[:0]).shape == (0, 3)
+    with pytest.raises(ValueError, match=r"\(N, 6\)"):
+        kinematics.tool_positions(q[0])
+
+
 def test_pose_error_is_distance_and_rotation_angle(rng: np.random.Generator) -> None:
     for angle in (0.0, 1e-7, 0.3, 2.0, np.pi - 1e-6):
         axis = rng.normal(size=3)

@@ -56,6 +56,15 @@ def test_arm_state_and_trajectory_round_trip() -> None:
     back = _decode(command.encode("controller"), TrajectoryCommand.decode)
     np.testing.assert_array_equal(back.positions, positions)
     assert back.trajectory_id == 3
+    assert back.expires_in is None  # optional on the wire: the arm node's limit applies
+    expiring = TrajectoryCommand(4, times, positions, positions * 0, expires_in=0.25)
+    assert _decode(expiring.encode("controller"), TrajectoryCommand.decode).expires_in == 0.25
+    frame = decode_message(expiring.encode("controller"))
+    assert TrajectoryCommand.sample_count(frame) == 3
+    for bad in (0.0, -1.0):
+        stale = TrajectoryCommand(5, times, positions, positions * 0, expires_in=bad)
+        with pytest.raises(MessageError, match="expires_in"):
+            _decode(stale.encode("controller"), TrajectoryCommand.decode)
 
 
 @pytest.mark.parametrize(

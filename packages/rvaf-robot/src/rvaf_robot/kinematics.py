@@ -42,6 +42,7 @@ MAX_ITERATIONS = 100  # solver steps; from a seed 0.3 rad off, 3-6 steps (benchm
 STEP_DT = 0.1  # s
 STALL_STEP = 1e-9  # rad: a step this small without convergence means the solver is stuck
 LIMIT_MARGIN = 1e-6  # rad: a joint this close to a limit counts as "at the limit"
+CHAIN_TOLERANCE = 1e-9  # m: the vectorised forward kinematics against Placo's
 
 # The arm's home posture: elbow up, tool pointing straight down (radians).
 HOME_Q = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
@@ -86,6 +87,27 @@ def _velocity_limits_from_mjcf(path: Path, count: int) -> np.ndarray:
     raise ValueError(f"{path}: no <numeric name={VELOCITY_LIMITS_NUMERIC!r}> with velocity limits")
 
 
+class _SerialChain:
+    """Forward kinematics of a serial arm whose joints all turn about their own frame's z axis:
+    ``T_base_tool(q) = T_base_joint0 · Rz(q0) · L1 · Rz(q1) · … · Rz(q5) · L_tool``."""
+
+    def __init__(self, base_joint: np.ndarray, links: np.ndarray) -> None:
+        self.base_joint = base_joint  # (4, 4) the first joint's frame at q = 0
+        self.links = links  # (J, 4, 4): joint i → joint i+1, the last one joint → tool
+
+    def tool_positions(self, q: np.ndarray) -> np.ndarray:
+        n = q.shape[0]
+        pose = np.repeat(self.base_joint[None], n, axis=0)  # (N, 4, 4)
+        for joint, link in enumerate(self.links):
+            # pose · Rz(q): only the first two columns change.
+            cos, sin = np.cos(q[:, joint, None]), np.sin(q[:, joint, None])  # (N, 1)
+            x, y = pose[:, :, 0].copy(), pose[:, :, 1].copy()  # (N, 4)
+            pose[:, :, 0] = cos * x + sin * y
+            pose[:, :, 1] = cos * y - sin * x
+            pose = (pose.reshape(n * 4, 4) @ link).reshape(n, 4, 4)  # one product for all N
+        return pose[:, :3, 3].copy()
+
+
 def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     """(position distance in metres, rotation angle in radians) between two 4×4 poses."""
     position = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
@@ -124,6 +146,7 @@ class ArmKinematics:
         for array in (self.lower_limits, self.upper_limits, self.velocity_limits):
             array.setflags(write=False)
         self._reach = self._reach_bound()
+        self._chain = self._serial_chain()
         self._solver = self._make_solver()
 
     # ---------------------------------------------------------------- forward kinematics
@@ -133,6 +156,21 @@ class ArmKinematics:
         self._set_q(self._check_q(q, "q"))
         self._robot.update_kinematics()
         return np.array(self._robot.get_T_world_frame(self.tool_frame))
+
+    def tool_positions(self, q: np.ndarray) -> np.ndarray:
+        """(N, 3) tool positions (metres, base frame) for (N, J) joint positions, in one pass.
+
+        The same function as ``forward`` (checked against it when the model is loaded), but
+        vectorised over the samples: the arm node checks every sample of a trajectory inside
+        its command callback, and one Placo call per sample (≈35 µs under the GIL) stalled the
+        200 Hz control loop for long trajectories. Thread-safe: it only reads the fixed chain.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if q.ndim != 2 or q.shape[1] != len(self.joint_names):
+            raise ValueError(
+                f"q must be (N, {len(self.joint_names)}) joint positions (rad), got {q.shape}"
+            )
+        return self._chain.tool_positions(q)
 
     # ---------------------------------------------------------------- inverse kinematics
 
@@ -265,6 +303,30 @@ class ArmKinematics:
         points = [self._robot.get_T_world_frame(f)[:3, 3] for f in chain]
         self._shoulder = np.array(points[0])
         return float(sum(np.linalg.norm(b - a) for a, b in itertools.pairwise(points)))
+
+    def _serial_chain(self) -> _SerialChain:
+        """The arm as fixed transforms between its joints' frames, each joint a rotation about
+        its frame's z axis (how the MJCF describes every joint); checked against Placo."""
+        self._set_q(np.zeros(len(ARM_JOINTS)))
+        self._robot.update_kinematics()
+        frames = [np.array(self._robot.get_T_world_frame(j)) for j in ARM_JOINTS]
+        frames.append(self._tool_pose())
+        links = np.stack([np.linalg.inv(a) @ b for a, b in itertools.pairwise(frames)])
+        chain = _SerialChain(frames[0], links)
+        rng = np.random.default_rng(0)
+        samples = rng.uniform(
+            np.maximum(self.lower_limits, -np.pi),
+            np.minimum(self.upper_limits, np.pi),
+            (8, len(ARM_JOINTS)),
+        )
+        expected = np.stack([self.forward(q)[:3, 3] for q in samples])
+        gap = float(np.max(np.abs(chain.tool_positions(samples) - expected)))
+        if gap > CHAIN_TOLERANCE:
+            raise ValueError(
+                f"{self.description}: the arm is not a serial chain of joints turning about "
+                f"their frames' z axes (vectorised forward kinematics is {gap:.3g} m off Placo's)"
+            )
+        return chain
 
     def _unreachable_message(self, target: np.ndarray, errors: tuple[float, float]) -> str:
         distance = float(np.linalg.norm(target[:3, 3] - self._shoulder))

@@ -26,7 +26,7 @@ from rvaf_robot.bridge.keys import RobotKeys
 from rvaf_robot.bridge.messages import CameraMessage, SimStatus
 from rvaf_robot.bridge.policy_service import PolicyServer
 from rvaf_robot.bridge.session import BridgeConfig, open_session
-from rvaf_robot.safety import SafetyConfig
+from rvaf_robot.safety import GripperRange, SafetyConfig
 from rvaf_sim.rendering import MultiCameraRenderer
 from rvaf_sim.simulation import GRIPPER_OPEN_WIDTH, SimConfig, Simulation
 
@@ -47,6 +47,17 @@ class SimArmBackend:
         self._last_opening = sim.gripper_opening()
         self._opening_speed = 0.0
         self._gripper_id = sim.model.actuator("gripper").id
+        # The description's range, read once: set_gripper narrows the actuator's force range in
+        # the model, so later commands must be clipped against this, not the model's current one.
+        model = sim.model
+        if not model.actuator_forcelimited[self._gripper_id]:
+            raise ValueError("the gripper actuator of the robot description has no force limit")
+        self.gripper_range = GripperRange(
+            max_opening=min(
+                GRIPPER_OPEN_WIDTH, float(model.actuator_ctrlrange[self._gripper_id][1])
+            ),
+            max_force=float(model.actuator_forcerange[self._gripper_id][1]),
+        )
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         with self.lock:
@@ -65,13 +76,14 @@ class SimArmBackend:
             self.sim.brake_arm()
 
     def set_gripper(self, opening: float, force: float) -> None:
+        """Move the fingers to ``opening`` m squeezing with at most ``force`` N (the server has
+        refused values outside ``gripper_range``; the clip only guards direct callers)."""
+        limits = self.gripper_range
         with self.lock:
             model, data = self.sim.model, self.sim.data
-            data.ctrl[self._gripper_id] = float(np.clip(opening, 0.0, GRIPPER_OPEN_WIDTH))
-            if model.actuator_forcelimited[self._gripper_id]:
-                limit = float(model.actuator_forcerange[self._gripper_id][1])
-                f = float(np.clip(force, 0.0, limit)) if force > 0 else limit
-                model.actuator_forcerange[self._gripper_id] = (-f, f)
+            data.ctrl[self._gripper_id] = float(np.clip(opening, 0.0, limits.max_opening))
+            f = float(np.clip(force, 0.0, limits.max_force))
+            model.actuator_forcerange[self._gripper_id] = (-f, f)
             self.sim.gripper_open = opening >= GRIPPER_OPEN_WIDTH / 2
 
     def read_gripper(self) -> tuple[float, float, bool, str, float]:
@@ -152,6 +164,7 @@ class SimRobot:
                 ExpertPolicy(self.sim, self.lock),
                 label=EXPERT_LABEL,
                 node="expert",
+                clients={controller},  # the expert moves the episode on: only the controller
             )
         self._stop = threading.Event()
         self._camera_ready = threading.Event()

@@ -11,9 +11,12 @@ from typing import Protocol
 
 import numpy as np
 
+from rvaf_robot.safety import GripperRange
+
 
 class ArmBackend(Protocol):
     control_rate_hz: float  # how often ``apply`` is called
+    gripper_range: GripperRange  # the gripper's description: commands outside it are refused
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint positions (rad) and velocities (rad/s), now."""
@@ -26,7 +29,8 @@ class ArmBackend(Protocol):
         """Stop as fast as the hardware safely can and hold (the e-stop and the watchdog)."""
 
     def set_gripper(self, opening: float, force: float) -> None:
-        """Start moving the fingers to ``opening`` metres with at most ``force`` newtons."""
+        """Start moving the fingers to ``opening`` metres with at most ``force`` newtons (both
+        already checked against ``gripper_range`` by the server)."""
 
     def read_gripper(self) -> tuple[float, float, bool, str, float]:
         """Opening (m), force (N), moving, fault ("" when fine), commanded opening (m)."""

@@ -3,6 +3,12 @@
 It keeps the latest ``arm/state`` and ``gripper/state``, publishes the controller's heartbeat
 (the arm stops when it goes silent), and sends commands as queries, raising ``ArmError`` with
 the arm's own reason when one is refused.
+
+A trajectory carries ``expires_in`` = half the client's ``command_timeout``: the arm node
+refuses it unless it can start within that time of its arrival, so a reply that comes back
+arrives well before the client stops waiting. If no reply comes at all (a lost link, a node
+far slower than that), the client cannot know whether the arm accepted it: it sends
+``arm_stop`` and raises ``ArmTimeoutError`` saying so, so that nothing runs unknown to it.
 """
 
 from __future__ import annotations
@@ -148,7 +154,8 @@ class ZenohArm(Arm):
     # ------------------------------------------------------------------ commands
 
     def _query(self, key: str, payload: bytes) -> None:
-        replies = self.session.get(key, payload=payload, timeout=self.command_timeout)
+        timeout = self.command_timeout
+        replies = self.session.get(key, payload=payload, timeout=timeout)
         for reply in replies:
             if reply.ok is None:
                 continue
@@ -159,15 +166,33 @@ class ZenohArm(Arm):
             if not answer.accepted:
                 raise ArmError(f"the arm refused the command ({answer.error_type}): {answer.error}")
             return
-        raise ArmTimeoutError(f"no answer on {key} within {self.command_timeout} s")
+        raise ArmTimeoutError(f"no answer on {key} within {timeout} s")
 
     def send_trajectory(self, trajectory: JointTrajectory) -> int:
         self._next_id += 1
         command = TrajectoryCommand(
-            self._next_id, trajectory.times, trajectory.positions, trajectory.velocities
+            self._next_id,
+            trajectory.times,
+            trajectory.positions,
+            trajectory.velocities,
+            expires_in=self.command_timeout / 2,
         )
-        self._query(self.keys.arm_command, command.encode(self.node))
+        try:
+            self._query(self.keys.arm_command, command.encode(self.node))
+        except ArmTimeoutError as error:
+            raise ArmTimeoutError(
+                f"{error}; the arm may have accepted trajectory {self._next_id}, so "
+                f"{self._stop_after_silence()}"
+            ) from error
         return self._next_id
+
+    def _stop_after_silence(self) -> str:
+        """Best effort ``arm_stop`` after an unanswered trajectory; says what happened."""
+        try:
+            self._query(self.keys.arm_command, SimpleCommand("arm_stop").encode(self.node))
+        except ArmError as error:
+            return f"arm_stop was sent and not confirmed ({error})"
+        return "arm_stop was sent and confirmed: the arm is holding still"
 
     def wait_until_done(self, trajectory_id: int, timeout: float) -> ArmState:
         deadline = time.monotonic() + timeout

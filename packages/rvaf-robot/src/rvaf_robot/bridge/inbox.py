@@ -2,8 +2,9 @@
 
 A node hands every received payload to ``Inbox.receive``; it gets a decoded message back, or
 ``None`` with the refusal counted under its reason (the codec's, or ``wrong_kind``,
-``bad_content``, ``unknown_sender``). The counts go out in the node's heartbeat. Nothing a peer
-sends can raise out of here.
+``bad_content``, ``unknown_sender``). A frame a node had to drop unread (a full queue) is
+counted too (``Inbox.drop``), so accepted + rejected + dropped is every frame that arrived. The
+counts go out in the node's heartbeat. Nothing a peer sends can raise out of here.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ logger = logging.getLogger(__name__)
 T = TypeVar("T")
 
 ALL_REASONS = (*REASONS, *CONTENT_REASONS)
+DROP_REASONS = ("queue_full",)  # frames a node dropped before reading them
 
 
 class Inbox:
@@ -28,6 +30,7 @@ class Inbox:
         self._lock = threading.Lock()
         self.accepted = 0
         self.rejected: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
 
     def check(
         self,
@@ -76,15 +79,24 @@ class Inbox:
         """Count a refusal decided by the caller."""
         self._count(reason)
 
+    def drop(self, reason: str) -> None:
+        """Count a frame dropped unread, e.g. the oldest of a full queue."""
+        if reason not in DROP_REASONS:
+            raise ValueError(f"unknown drop reason {reason!r}; expected one of {DROP_REASONS}")
+        with self._lock:
+            self.dropped[reason] += 1
+
     def _count(self, reason: str) -> None:
         with self._lock:
             self.rejected[reason] += 1
 
     def counters(self) -> dict[str, int]:
         with self._lock:
-            return {"accepted": self.accepted} | {
-                f"rejected_{reason}": self.rejected[reason] for reason in ALL_REASONS
-            }
+            return (
+                {"accepted": self.accepted}
+                | {f"rejected_{reason}": self.rejected[reason] for reason in ALL_REASONS}
+                | {f"dropped_{reason}": self.dropped[reason] for reason in DROP_REASONS}
+            )
 
     @property
     def rejected_total(self) -> int:

@@ -132,15 +132,24 @@ class ArmState:
 
 @dataclass(frozen=True, eq=False)
 class TrajectoryCommand:
-    """Execute joint positions at ``times`` (seconds from the start, first 0, increasing)."""
+    """Execute joint positions at ``times`` (seconds from the start, first 0, increasing).
+
+    ``expires_in``: seconds after the command reaches the arm node within which it may start;
+    later it is refused, so a command whose reply the client no longer waits for never runs.
+    Optional on the wire (``meta.expires_in``); without it the node's own limit applies.
+    """
 
     kind: ClassVar[str] = "arm_trajectory"
     trajectory_id: int
     times: np.ndarray  # (N,)
     positions: np.ndarray  # (N, J) rad
     velocities: np.ndarray  # (N, J) rad/s
+    expires_in: float | None = None  # s after arrival; None: the arm node's limit
 
     def encode(self, sender: str) -> bytes:
+        meta: dict[str, Any] = {"sender": sender, "trajectory_id": int(self.trajectory_id)}
+        if self.expires_in is not None:
+            meta["expires_in"] = float(self.expires_in)
         return encode_message(
             self.kind,
             {
@@ -148,8 +157,14 @@ class TrajectoryCommand:
                 "positions": np.asarray(self.positions, np.float64),
                 "velocities": np.asarray(self.velocities, np.float64),
             },
-            {"sender": sender, "trajectory_id": int(self.trajectory_id)},
+            meta,
         )
+
+    @staticmethod
+    def sample_count(message: Message) -> int:
+        """How many samples the frame holds, read from its header before anything is copied."""
+        times = message.arrays.get("times")
+        return 0 if times is None or times.ndim != 1 else int(times.shape[0])
 
     @classmethod
     def decode(cls, message: Message) -> TrajectoryCommand:
@@ -163,8 +178,17 @@ class TrajectoryCommand:
             raise MessageError(
                 "bad_content", "trajectory times must start at 0 and strictly increase"
             )
+        expires_in = None
+        if "expires_in" in message.meta:
+            expires_in = float(_meta(message, "expires_in", (int, float)))
+            if not expires_in > 0:
+                raise MessageError("bad_content", f"expires_in must be > 0 s, got {expires_in}")
         return cls(
-            _meta(message, "trajectory_id", int), times.copy(), positions.copy(), velocities.copy()
+            _meta(message, "trajectory_id", int),
+            times.copy(),
+            positions.copy(),
+            velocities.copy(),
+            expires_in,
         )
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Collection
 
 import zenoh
 
@@ -38,7 +39,13 @@ def _decode_request(frame: Message) -> tuple[Observation, str] | None:
 
 
 class PolicyServer:
-    """Serve ``policy`` on ``keys.policy`` until ``close``; queries are answered one at a time."""
+    """Serve ``policy`` on ``keys.policy`` until ``close``; queries are answered one at a time.
+
+    ``clients``: the node names whose observations and resets are obeyed; a request from anyone
+    else is refused and counted (``unknown_sender``). There is no "anyone" default: a policy
+    server moves an episode on (and the simulator's expert reads privileged state), so who may
+    drive it is always the caller's explicit choice.
+    """
 
     def __init__(
         self,
@@ -47,13 +54,17 @@ class PolicyServer:
         policy: Policy,
         *,
         label: str,
+        clients: Collection[str],
         node: str = "policy",
-        clients: set[str] | None = None,
     ) -> None:
         self.node = check_name(node, "node name")
+        if isinstance(clients, str) or not clients:
+            raise ValueError(
+                f"clients must be a non-empty collection of node names, got {clients!r}"
+            )
+        self.clients = frozenset(check_name(c, "client name") for c in clients)
         self.policy = policy
         self.label = label
-        self.clients = clients
         self.inbox = Inbox()
         self.answered = 0
         self._lock = threading.Lock()
@@ -64,9 +75,12 @@ class PolicyServer:
 
     def _on_query(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
-        received = self.inbox.receive(payload, _decode_request, senders=self.clients)
-        if received is None:
-            self._answer(query, encode_action(None, self.node, "refused: malformed request"))
+        try:
+            received = self.inbox.check(payload, _decode_request, senders=self.clients)
+        except (WireError, MessageError) as error:
+            self._answer(
+                query, encode_action(None, self.node, f"refused ({error.reason}): {error}")
+            )
             return
         request, _ = received
         with self._lock:
