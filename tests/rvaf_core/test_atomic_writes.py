@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from rvaf_core import dataset_files
-from rvaf_core.dataset_files import write_bytes_atomic, write_json_atomic
+from rvaf_core import atomic_files
+from rvaf_core.atomic_files import write_bytes_atomic, write_json_atomic
 
 
 def test_replaces_the_file_and_leaves_no_temporary(tmp_path: Path) -> None:
@@ -29,7 +29,7 @@ def test_a_failed_write_keeps_the_old_file_and_removes_the_temporary(
         path.write_bytes(data[:3])  # a partial temporary, then the failure
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(dataset_files, "write_file_synced", disk_full)
+    monkeypatch.setattr(atomic_files, "write_file_synced", disk_full)
     with pytest.raises(OSError, match="No space left"):
         write_json_atomic(target, {"rows": 2}, "table")
     assert json.loads(target.read_text()) == {"rows": 1}
