@@ -1,5 +1,6 @@
 """The dataset format round-trips episodes exactly, resumes after a crash, and names every
-corruption it finds (docs/ARCHITECTURE.md, "Dataset format (version 1)")."""
+corruption it finds (docs/ARCHITECTURE.md, "Dataset format (version 2)"). The adversarial cases
+(digests, symlinks, devices, crash points) are in tests/adversarial/test_datasets.py."""
 
 from __future__ import annotations
 
@@ -14,9 +15,10 @@ import numpy as np
 import pytest
 from safetensors.numpy import load, save
 
+from rvaf_core.atomic_files import temp_name
 from rvaf_core.cameras import CameraParams, pinhole_intrinsics
-from rvaf_core.dataset import Dataset, DatasetError, DatasetWriter
-from rvaf_core.dataset_files import temp_name
+from rvaf_core.dataset import FORMAT_VERSION, Dataset, DatasetError, DatasetWriter
+from rvaf_core.file_digests import MANIFEST_FILE, write_manifest
 from rvaf_core.geometry import euler_xyz_to_matrix, make_transform
 from rvaf_core.types import CameraFrame, KeyframeAction, Observation
 
@@ -359,6 +361,11 @@ def test_a_corrupt_episode_is_named(tmp_path: Path, case: str) -> None:
     file_name, corrupt, match = CORRUPTIONS[case]
     episode_dir = tmp_path / "episodes" / TASK / "000000"
     corrupt(episode_dir / file_name)
+    if (episode_dir / file_name).exists():
+        # Digests recorded again for the corrupted file, so that the reader's own checks are
+        # what is tested here, not the digest check, which would catch every case first.
+        (episode_dir / MANIFEST_FILE).unlink()
+        write_manifest(episode_dir, [ARRAYS, EPISODE])
     with pytest.raises(DatasetError, match=match) as error:
         Dataset(tmp_path).load_episode(TASK, 0)
     assert str(episode_dir) in str(error.value)
@@ -370,8 +377,8 @@ def test_a_corrupt_episode_is_named(tmp_path: Path, case: str) -> None:
         (lambda p: p.unlink(), "dataset.json: missing file"),
         (lambda p: p.write_text("[1, 2"), "dataset.json: invalid JSON"),
         (
-            lambda p: _edit_json(p, lambda d: d.update({"format_version": 2})),
-            "format version 2 is not supported; this reader reads version 1",
+            lambda p: _edit_json(p, lambda d: d.update({"format_version": 99})),
+            r"format version 99 is not supported; this reader reads versions \[1, 2\]",
         ),
         (
             lambda p: _edit_json(p, lambda d: d.update({"image_size": [6]})),
@@ -391,24 +398,46 @@ def test_a_corrupt_dataset_json_is_named(
 
 def test_an_unknown_version_is_refused_on_reopen_too(tmp_path: Path) -> None:
     _writer(tmp_path)
-    _edit_json(tmp_path / DATASET, lambda d: d.update({"format_version": 2}))
-    with pytest.raises(DatasetError, match=r"format version 2 .* version 1"):
+    _edit_json(tmp_path / DATASET, lambda d: d.update({"format_version": 99}))
+    with pytest.raises(DatasetError, match=r"format version 99 .* versions \[1, 2\]"):
         _writer(tmp_path)
 
 
-def test_an_episode_without_its_json_is_not_listed(tmp_path: Path) -> None:
+def test_a_version_1_dataset_is_read_with_a_warning_and_not_appended_to(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Version 1 (before the manifests): readable, unverified and said so; not resumable."""
+    written = _episode(["front"], seed=4)
+    _writer(tmp_path, ["front"]).write_episode(TASK, 0, **written)
+    episode_dir = tmp_path / "episodes" / TASK / "000000"
+    (episode_dir / MANIFEST_FILE).unlink()
+    _edit_json(episode_dir / EPISODE, lambda d: d.update({"format_version": 1}))
+    _edit_json(tmp_path / DATASET, lambda d: d.update({"format_version": 1}))
+    assert FORMAT_VERSION == 2
+    dataset = Dataset(tmp_path)
+    assert "format version 1 records no file digests" in caplog.text
+    assert dataset.format_version == 1
+    assert dataset.load_episode(TASK, 0).seed == 4
+    with pytest.raises(DatasetError, match="format version 1, this writer writes version 2"):
+        _writer(tmp_path, ["front"])
+
+
+def test_an_episode_without_its_json_is_listed_and_named(tmp_path: Path) -> None:
     writer = _writer(tmp_path)
     writer.write_episode(TASK, 0, **_episode(FOUR))
     writer.write_episode(TASK, 1, **_episode(FOUR, seed=1))
     os.remove(tmp_path / "episodes" / TASK / "000001" / EPISODE)
-    assert Dataset(tmp_path).episodes(TASK) == [(TASK, 0)]
-    assert not writer.has_episode(TASK, 1)
+    assert Dataset(tmp_path).episodes(TASK) == [(TASK, 0), (TASK, 1)]
+    assert writer.has_episode(TASK, 1)  # never re-recorded behind the user's back
+    with pytest.raises(DatasetError, match=r"000001/episode\.json: missing file"):
+        Dataset(tmp_path).load_episode(TASK, 1)
     with pytest.raises(DatasetError, match="unknown task 'nope'"):
         Dataset(tmp_path).episodes("nope")
 
 
+@pytest.mark.parametrize("failing", [1, 2, 3], ids=["commit", "old aside", "new in"])
 def test_a_failed_overwrite_keeps_the_old_episode(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failing: int
 ) -> None:
     writer = _writer(tmp_path)
     writer.write_episode(TASK, 0, **_episode(FOUR, seed=1))
@@ -417,7 +446,7 @@ def test_a_failed_overwrite_keeps_the_old_episode(
 
     def rename_then_fail(src: os.PathLike[str], dst: os.PathLike[str]) -> None:
         calls.append(dst)
-        if len(calls) == 2:  # the new episode's move into place
+        if len(calls) == failing:  # an error, not a crash: the replace is rolled back
             raise OSError("disk full")
         real_rename(src, dst)
 

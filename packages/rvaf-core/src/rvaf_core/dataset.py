@@ -1,9 +1,10 @@
-"""The RVAF dataset format (version 1): one writer for sim and real recordings, one reader.
+"""The RVAF dataset format (version 2): one writer for sim and real recordings, one reader.
 
-The format is specified in docs/ARCHITECTURE.md ("Dataset format (version 1)"); the code is
-split by concern: ``dataset_format`` (layout, metadata, array schema, atomic-file helpers),
-``dataset_writer`` (atomic, resumable episode writing) and ``dataset_reader`` (checked loading
-and the training pairs). Import from here.
+The format is specified in docs/ARCHITECTURE.md ("Dataset format (version 2)"); the code is
+split by concern: ``dataset_format`` (layout, metadata, array schema, the listing of episodes),
+``dataset_writer`` (atomic, resumable episode writing), ``dataset_reader`` (checked loading
+and the training pairs); episodes are published by ``atomic_files`` and checked against their
+``file_digests`` manifest. Import from here.
 
     writer = DatasetWriter(root, creator=..., cameras=["front", "wrist"], image_size=(128, 128),
                            scene_bounds=(-0.3, -0.5, 0.6, 0.7, 0.5, 1.6),

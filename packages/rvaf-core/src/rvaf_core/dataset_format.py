@@ -1,17 +1,19 @@
-"""The on-disk layout of an RVAF dataset (format version 1), shared by its writer and reader.
+"""The on-disk layout of an RVAF dataset (format version 2), shared by its writer and reader.
 
-docs/ARCHITECTURE.md, "Dataset format (version 1)", is the specification:
+docs/ARCHITECTURE.md, "Dataset format (version 2)", is the specification:
 
     <dataset>/dataset.json                           DatasetInfo (below)
     <dataset>/episodes/<task>/<index:06d>/episode.json
     <dataset>/episodes/<task>/<index:06d>/arrays.safetensors
+    <dataset>/episodes/<task>/<index:06d>/manifest.json   size and SHA-256 of the two above
 
-Safetensors and JSON only, so loading a dataset never executes code. Anything whose name starts
-with ``.`` is not part of the dataset: the writer's temporary directories and files are named
-``.tmp-<label>-<pid>-<random>`` and readers never look at them. This module holds the names,
-the dataset-level metadata, the array schema and its checker, and the listing of complete
-episodes, which both sides use, so the two cannot drift apart (the atomic-write helpers are in
-``dataset_files``).
+Version 2 added the per-episode ``manifest.json`` (``rvaf_core.file_digests``); version 1
+datasets are still read, unverified, with a warning. Safetensors and JSON only, so loading a
+dataset never executes code. Anything whose name starts with ``.`` is not part of the dataset:
+the writer's temporary and intermediate entries (``.tmp-``, ``.new-``, ``.old-``;
+``rvaf_core.atomic_files``) are never read as episodes. This module holds the names, the
+dataset-level metadata, the array schema and its checker, and the listing of the episode
+directories, which both sides use, so the two cannot drift apart.
 """
 
 from __future__ import annotations
@@ -24,14 +26,18 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 1
+from rvaf_core.atomic_files import NEW_PREFIX, OLD_PREFIX, TEMP_PREFIX
+from rvaf_core.file_digests import MANIFEST_FILE, IntegrityError, read_regular_file
+
+FORMAT_VERSION = 2  # what the writer writes
+READABLE_VERSIONS = (1, 2)  # 1: no manifest.json per episode, so nothing to verify
 DATASET_JSON = "dataset.json"
 EPISODES_DIR = "episodes"
 EPISODE_JSON = "episode.json"
 ARRAYS_FILE = "arrays.safetensors"
 SOURCES = ("sim", "real")
+EPISODE_MANIFEST = MANIFEST_FILE
 MAX_EPISODES_PER_TASK = 1_000_000  # episode directories are six zero-padded digits
-TEMP_PREFIX = ".tmp-"
 
 # Task and camera names become directory names and array-key parts: keep them to one safe path
 # component that cannot start with "." (hidden and temporary entries) or contain "/".
@@ -130,6 +136,11 @@ class DatasetInfo:
         if not isinstance(self.config, dict):
             raise DatasetError(f"config must be a dict, got {type(self.config).__name__}")
         to_json_text(self.config, "config")
+        if not _is_int(self.format_version) or self.format_version not in READABLE_VERSIONS:
+            raise DatasetError(
+                f"format version {self.format_version!r} is not supported; this reader reads "
+                f"versions {list(READABLE_VERSIONS)}"
+            )
 
     def to_json(self) -> dict:
         return {
@@ -143,23 +154,25 @@ class DatasetInfo:
         }
 
     @classmethod
-    def read(cls, path: Path) -> DatasetInfo:
-        """Read and check ``dataset.json``; ``DatasetError`` names the file and the problem."""
-        data = read_json(path)
+    def read(cls, path: Path, *, within: Path | None = None) -> DatasetInfo:
+        """Read and check ``dataset.json``; ``DatasetError`` names the file and the problem.
+
+        ``within``: the dataset's root, which the file must not resolve outside of."""
+        data = read_json(path, within=within)
         if "format_version" not in data:
             raise DatasetError(f"{path}: missing field 'format_version'")
         version = data["format_version"]
-        if not _is_int(version) or version != FORMAT_VERSION:
+        if not _is_int(version) or version not in READABLE_VERSIONS:
             raise DatasetError(
                 f"{path}: format version {version!r} is not supported; this reader reads "
-                f"version {FORMAT_VERSION}"
+                f"versions {list(READABLE_VERSIONS)}"
             )
         keys = ("creator", "cameras", "image_size", "scene_bounds", "tasks", "config")
         missing = [k for k in keys if k not in data]
         if missing:
             raise DatasetError(f"{path}: missing fields {missing}")
         try:
-            return cls(**{k: data[k] for k in keys})
+            return cls(**{k: data[k] for k in keys}, format_version=version)
         except (DatasetError, TypeError) as err:
             raise DatasetError(f"{path}: {err}") from err
 
@@ -176,21 +189,25 @@ def to_json_text(data: object, what: str) -> str:
         raise DatasetError(f"{what} is not JSON-serialisable: {err}") from err
 
 
-def read_json(path: Path) -> dict:
-    """The JSON object in ``path``; ``DatasetError`` if it is missing, not JSON or not an object."""
+def read_json(path: Path, *, within: Path | None = None) -> dict:
+    """The JSON object in ``path``; ``DatasetError`` if it is missing, not a regular file (or,
+    with ``within``, resolves outside that directory), not JSON or not an object."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as err:
-        raise DatasetError(f"{path}: missing file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot be read: {err}") from err
+        data = read_regular_file(path, within=within)
+    except IntegrityError as err:
+        raise DatasetError(str(err)) from None
+    return parse_json(data, path)
+
+
+def parse_json(data: bytes, path: Path) -> dict:
+    """The JSON object in ``data`` (the contents of ``path``), or ``DatasetError``."""
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
+        parsed = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise DatasetError(f"{path}: invalid JSON: {err}") from err
-    if not isinstance(data, dict):
-        raise DatasetError(f"{path}: expected a JSON object, got {type(data).__name__}")
-    return data
+    if not isinstance(parsed, dict):
+        raise DatasetError(f"{path}: expected a JSON object, got {type(parsed).__name__}")
+    return parsed
 
 
 def check_arrays(
@@ -260,14 +277,31 @@ def check_arrays(
     return {dim: n for dim, (n, _) in sizes.items()}
 
 
-def complete_episode_indices(task_dir: Path) -> list[int]:
-    """Sorted indices of the episodes in ``task_dir`` that have both of their files."""
+@dataclass(frozen=True)
+class TaskListing:
+    """What a task directory holds: its episodes and what else a reader should hear about."""
+
+    indices: tuple[int, ...]  # every episode directory (complete or not: reading one checks it)
+    pending: tuple[str, ...]  # names whose replace a crash interrupted (.new-/.old- entries)
+    unexpected: tuple[str, ...]  # entries that are neither episodes nor writers' entries
+
+
+def list_task_dir(task_dir: Path) -> TaskListing:
+    """The episode directories of ``task_dir`` (``<index:06d>``), sorted.
+
+    An episode directory counts whatever it holds: the writer publishes episodes whole, so one
+    with a missing or damaged file was damaged afterwards, and reading it says which file
+    (it is never silently skipped). Temporary entries of writers at work are not listed.
+    """
     if not task_dir.is_dir():
-        return []
-    return sorted(
-        int(entry.name)
-        for entry in task_dir.iterdir()
-        if _EPISODE_DIR.fullmatch(entry.name)
-        and (entry / EPISODE_JSON).is_file()
-        and (entry / ARRAYS_FILE).is_file()
-    )
+        return TaskListing((), (), ())
+    indices, pending, unexpected = [], set(), []
+    for entry in task_dir.iterdir():
+        name = entry.name
+        if _EPISODE_DIR.fullmatch(name) and entry.is_dir():
+            indices.append(int(name))
+        elif name.startswith((NEW_PREFIX, OLD_PREFIX)):
+            pending.add(name.split("-", 1)[1])
+        elif not name.startswith(TEMP_PREFIX):
+            unexpected.append(name)
+    return TaskListing(tuple(sorted(indices)), tuple(sorted(pending)), tuple(sorted(unexpected)))

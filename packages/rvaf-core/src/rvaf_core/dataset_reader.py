@@ -1,10 +1,14 @@
-"""Read an RVAF dataset (format version 1) back into observations and keyframe actions.
+"""Read an RVAF dataset (format version 2, or 1) back into observations and keyframe actions.
 
-Every file is treated as untrusted: the reader checks the format version, the presence, dtype
-and shape of every array, the frame counts between arrays, the keyframe indices and the values
-(finite non-negative depth, rigid extrinsics, unit quaternions) and raises ``DatasetError``
-naming the file and the problem. Entries whose names start with ``.`` (a crashed writer's
-temporary directories) are never listed.
+Every file is treated as untrusted: the reader reads only regular files that resolve inside the
+dataset (a symlink out of it, or a device such as ``/dev/zero``, is refused before a byte is
+read), checks each file against the size and SHA-256 in its episode's ``manifest.json``
+(version 2), then the format version, the presence, dtype and shape of every array, the frame
+counts between arrays, the keyframe indices and the values (finite non-negative depth, rigid
+extrinsics, unit quaternions), and raises ``DatasetError`` naming the file and the problem.
+Every episode directory is listed, so a damaged one is an error when it is read, never silently
+left out; what a crashed writer left (``.new-``/``.old-`` entries) and entries that are not
+part of the format are logged.
 
 Training pairs (docs/ARCHITECTURE.md): sample i of an episode is the observation at frame
 ``keyframe_indices[i - 1]`` (frame 0 for the first) with the target ``keyframe_actions[i]``.
@@ -12,13 +16,14 @@ Training pairs (docs/ARCHITECTURE.md): sample i of an episode is the observation
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from safetensors import SafetensorError
-from safetensors.numpy import load_file
+from safetensors.numpy import load
 
 from rvaf_core.cameras import CameraParams
 from rvaf_core.dataset_format import (
@@ -26,16 +31,18 @@ from rvaf_core.dataset_format import (
     DATASET_JSON,
     EPISODE_JSON,
     EPISODES_DIR,
-    FORMAT_VERSION,
     SOURCES,
     DatasetError,
     DatasetInfo,
     check_arrays,
-    complete_episode_indices,
     episode_dir_name,
-    read_json,
+    list_task_dir,
+    parse_json,
 )
+from rvaf_core.file_digests import IntegrityError, read_manifest, read_regular_file
 from rvaf_core.types import CameraFrame, KeyframeAction, Observation
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,7 +90,14 @@ class Dataset:
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such dataset directory")
-        self.info = DatasetInfo.read(self.root / DATASET_JSON)
+        self.info = DatasetInfo.read(self.root / DATASET_JSON, within=self.root)
+        if self.info.format_version < 2:
+            logger.warning(
+                "%s: dataset format version %d records no file digests, so its episodes are "
+                "read unverified (a bit flip would go unnoticed); collect it again for version 2",
+                self.root,
+                self.info.format_version,
+            )
 
     @property
     def format_version(self) -> int:
@@ -117,18 +131,43 @@ class Dataset:
         return self.info.config
 
     def episodes(self, task: str | None = None) -> list[tuple[str, int]]:
-        """(task, index) of every complete episode, of one task or of all, sorted."""
+        """(task, index) of every episode directory, of one task or of all, sorted.
+
+        Every episode directory is listed, whole or damaged: loading a damaged one names its
+        problem. An episode a crash left half-replaced (``.new-``/``.old-`` entries, completed
+        by the next writer) and entries foreign to the format are logged as warnings."""
         tasks = sorted(self.info.tasks) if task is None else [self._known(task)]
-        return [
-            (t, i) for t in tasks for i in complete_episode_indices(self.root / EPISODES_DIR / t)
-        ]
+        found = []
+        for t in tasks:
+            task_dir = self.root / EPISODES_DIR / t
+            listing = list_task_dir(task_dir)
+            if listing.pending:
+                logger.warning(
+                    "%s: a crash interrupted the writing of %s; they are left out until the next "
+                    "writer (rvaf collect into this dataset) completes them",
+                    task_dir,
+                    list(listing.pending),
+                )
+            if listing.unexpected:
+                logger.warning(
+                    "%s: ignoring entries that are not episodes: %s",
+                    task_dir,
+                    list(listing.unexpected[:5]),
+                )
+            found += [(t, i) for i in listing.indices]
+        return found
 
     def load_episode(self, task: str, index: int) -> Episode:
         """Load and check one episode; ``DatasetError`` names the bad file and the problem."""
         directory = self.root / EPISODES_DIR / self._known(task) / episode_dir_name(index)
+        if not directory.is_dir():
+            raise DatasetError(f"{directory}: no such episode directory")
         meta_path, arrays_path = directory / EPISODE_JSON, directory / ARRAYS_FILE
-        meta = _episode_metadata(read_json(meta_path), task, index, self.info, meta_path)
-        arrays = _read_arrays(arrays_path)
+        meta_bytes, arrays_bytes = self._read_files(directory, (EPISODE_JSON, ARRAYS_FILE))
+        meta = _episode_metadata(
+            parse_json(meta_bytes, meta_path), task, index, self.info, meta_path
+        )
+        arrays = _parse_arrays(arrays_bytes, arrays_path)
         sizes = check_arrays(arrays, self.info.cameras, self.info.image_size, str(arrays_path))
         if sizes["F"] != meta["num_frames"]:
             raise DatasetError(
@@ -170,6 +209,17 @@ class Dataset:
         """The (observation, target action) training pairs of one episode (Episode.samples)."""
         return self.load_episode(task, index).samples()
 
+    def _read_files(self, directory: Path, names: tuple[str, ...]) -> list[bytes]:
+        """The contents of the episode's files, each checked against the episode's manifest
+        (format version 2) and read only if it is a regular file inside the dataset."""
+        try:
+            if self.info.format_version < 2:
+                return [read_regular_file(directory / n, within=self.root) for n in names]
+            manifest = read_manifest(directory, within=self.root)
+            return [manifest.read(n, within=self.root) for n in names]
+        except IntegrityError as err:
+            raise DatasetError(str(err)) from None
+
     def _known(self, task: str) -> str:
         if task not in self.info.tasks:
             raise DatasetError(
@@ -206,10 +256,10 @@ def _episode_metadata(meta: dict, task: str, index: int, info: DatasetInfo, path
                 f"{path}: field {key!r} must be {' or '.join(t.__name__ for t in types)}, "
                 f"got {value!r}"
             )
-    if meta["format_version"] != FORMAT_VERSION:
+    if meta["format_version"] != info.format_version:
         raise DatasetError(
-            f"{path}: format version {meta['format_version']} is not supported; this reader "
-            f"reads version {FORMAT_VERSION}"
+            f"{path}: format version {meta['format_version']} differs from the dataset's "
+            f"version {info.format_version} (dataset.json)"
         )
     if (meta["task"], meta["episode_index"]) != (task, index):
         raise DatasetError(
@@ -235,12 +285,10 @@ def _episode_metadata(meta: dict, task: str, index: int, info: DatasetInfo, path
     return meta
 
 
-def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    if not path.is_file():
-        raise DatasetError(f"{path}: missing file")
+def _parse_arrays(data: bytes, path: Path) -> dict[str, np.ndarray]:
     try:
-        return load_file(path)
-    except (SafetensorError, OSError, ValueError, TypeError) as err:  # truncated, garbage, …
+        return load(data)
+    except (SafetensorError, ValueError, TypeError) as err:  # truncated, garbage, …
         raise DatasetError(f"{path}: not a valid safetensors file ({err})") from err
 
 

@@ -1,11 +1,13 @@
-"""The one dataset writer that simulated and real recordings both go through (format version 1).
+"""The one dataset writer that simulated and real recordings both go through (format version 2).
 
-Each episode is written into a temporary directory beside its final place (same filesystem),
-its files are fsynced, and the directory is renamed into place: a crash leaves either the whole
-episode or none, and never touches the episodes already written. ``dataset.json`` is replaced
-the same way (temporary file, fsync, ``os.replace``). Reopening an existing dataset checks that
-it is compatible, so collection can resume where it stopped; temporary entries of crashed
-writers are deleted by the next writer that works in their directory.
+Each episode is built in a staged directory beside its final place: ``arrays.safetensors``,
+``episode.json``, then ``manifest.json`` with their sizes and SHA-256 digests; it is published
+with ``rvaf_core.atomic_files.publish_directory`` (fsync of every file and of the directories,
+renames under a lock), so a crash leaves either the whole episode or none, never touches the
+episodes already written, and an interrupted replace (``overwrite=True``) is completed by the
+next writer. ``dataset.json`` is replaced atomically too. Reopening an existing dataset checks
+that it is compatible, so collection can resume where it stopped; the next writer in a
+directory completes interrupted replaces and deletes the temporary entries of crashed writers.
 """
 
 from __future__ import annotations
@@ -19,15 +21,19 @@ from pathlib import Path
 import numpy as np
 from safetensors.numpy import save
 
-from rvaf_core.cameras import DepthError, check_depth
-from rvaf_core.dataset_files import (
+from rvaf_core.atomic_files import (
+    TEMP_PREFIX,
+    RecoveryError,
     fsync_dir,
+    publish_directory,
+    recover_all,
+    recover_directory,
     remove_stale_temps,
-    remove_tree,
-    temp_name,
+    staged_directory,
     write_file_synced,
     write_json_atomic,
 )
+from rvaf_core.cameras import DepthError, check_depth
 from rvaf_core.dataset_format import (
     ARRAYS_FILE,
     DATASET_JSON,
@@ -35,15 +41,15 @@ from rvaf_core.dataset_format import (
     EPISODES_DIR,
     FORMAT_VERSION,
     SOURCES,
-    TEMP_PREFIX,
     DatasetError,
     DatasetInfo,
     check_arrays,
     check_name,
-    complete_episode_indices,
     episode_dir_name,
+    list_task_dir,
     to_json_text,
 )
+from rvaf_core.file_digests import write_manifest
 from rvaf_core.types import KeyframeAction, Observation
 
 logger = logging.getLogger(__name__)
@@ -74,7 +80,7 @@ class DatasetWriter:
         )
         path = self.root / DATASET_JSON
         if path.exists():
-            existing = DatasetInfo.read(path)
+            existing = DatasetInfo.read(path, within=self.root)
             self.info = _resumed(existing, wanted, path)
             if self.info != existing:
                 write_json_atomic(path, self.info.to_json(), "dataset.json")
@@ -89,15 +95,27 @@ class DatasetWriter:
             write_json_atomic(path, wanted.to_json(), "dataset.json")
             self.info = wanted
         remove_stale_temps(self.root)
-        (self.root / EPISODES_DIR).mkdir(exist_ok=True)
+        episodes = self.root / EPISODES_DIR
+        episodes.mkdir(exist_ok=True)
+        for task_dir in sorted(episodes.iterdir()):
+            if task_dir.name.startswith(".") or not task_dir.is_dir():
+                continue
+            try:  # what crashed writers left: interrupted replaces completed, temporaries gone
+                recover_all(task_dir)
+            except RecoveryError as err:
+                raise DatasetError(str(err)) from None
 
     def has_episode(self, task: str, index: int) -> bool:
-        """Whether episode ``index`` of ``task`` is complete on disk."""
+        """Whether episode ``index`` of ``task`` is on disk."""
         return index in self.episode_indices(task)
 
     def episode_indices(self, task: str) -> list[int]:
-        """Sorted indices of the complete episodes of ``task``."""
-        return complete_episode_indices(self.root / EPISODES_DIR / check_name(task, "task"))
+        """Sorted indices of the episodes of ``task`` on disk.
+
+        Episodes are published whole, so each of these was complete when written; one damaged
+        since is reported by the reader (naming the file), and is replaced only on request
+        (``overwrite=True``), never re-recorded behind the user's back."""
+        return list(list_task_dir(self.root / EPISODES_DIR / check_name(task, "task")).indices)
 
     def write_episode(
         self,
@@ -138,33 +156,23 @@ class DatasetWriter:
         episode_json = (to_json_text(meta, f"{where}: metadata") + "\n").encode("utf-8")
         arrays_bytes = save(arrays)
 
-        if final.exists() and not overwrite:
-            raise DatasetError(
-                f"{where}: episode already exists; pass overwrite=True to replace it"
-            )
         if not task_dir.is_dir():
             task_dir.mkdir(parents=True)
             fsync_dir(task_dir.parent)
-        remove_stale_temps(task_dir)
-        temp = task_dir / temp_name(name)
-        old = task_dir / temp_name(f"{name}.old")
+        exists = f"{where}: episode already exists; pass overwrite=True to replace it"
         try:
-            temp.mkdir()
-            write_file_synced(temp / ARRAYS_FILE, arrays_bytes)
-            write_file_synced(temp / EPISODE_JSON, episode_json)
-            fsync_dir(temp)
-            # POSIX rename cannot replace a non-empty directory: move the old episode aside
-            # first. A crash between the two renames loses the old episode (never half of one).
-            if final.exists():
-                os.rename(final, old)
-            os.rename(temp, final)
-            fsync_dir(task_dir)
-        except BaseException:
-            if old.exists() and not final.exists():
-                os.rename(old, final)  # an error, not a crash: put the old episode back
-            remove_tree(temp)
-            raise
-        remove_tree(old)
+            recover_directory(final)
+            if final.exists() and not overwrite:  # before the work of staging it
+                raise DatasetError(exists)
+            with staged_directory(final) as staged:
+                write_file_synced(staged / ARRAYS_FILE, arrays_bytes)
+                write_file_synced(staged / EPISODE_JSON, episode_json)
+                write_manifest(staged, [ARRAYS_FILE, EPISODE_JSON])  # last: it vouches for both
+                publish_directory(staged, final, replace=overwrite)
+        except FileExistsError:  # another process published it meanwhile
+            raise DatasetError(exists) from None
+        except RecoveryError as err:
+            raise DatasetError(str(err)) from None
         logger.debug("wrote %s (%d frames)", final, sizes["F"])
         return final
 
@@ -233,6 +241,15 @@ def _resumed(existing: DatasetInfo, wanted: DatasetInfo, path: Path) -> DatasetI
         for task, n in wanted.tasks.items()
         if task in existing.tasks and existing.tasks[task] != n
     ]
+    if existing.format_version != FORMAT_VERSION:
+        # Appending version-2 episodes (with manifests) to a version-1 dataset would make one
+        # dataset of two formats; rewriting the old episodes' digests would vouch for files
+        # this writer never wrote.
+        raise DatasetError(
+            f"{path}: cannot resume writing: the dataset has format version "
+            f"{existing.format_version}, this writer writes version {FORMAT_VERSION}; collect "
+            "into a new directory"
+        )
     if differences:
         raise DatasetError(f"{path}: cannot resume writing: " + "; ".join(differences))
     if (existing.creator, existing.config) != (wanted.creator, wanted.config):
