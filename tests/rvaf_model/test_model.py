@@ -121,7 +121,7 @@ def test_a_broken_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     model = RVAFModel(config, TEXT_DIM)
     save_checkpoint(tmp_path / "ckpt", config, model)
     (tmp_path / "ckpt" / "model.safetensors").write_bytes(b"garbage")
-    with pytest.raises(CheckpointError, match="cannot be read"):
+    with pytest.raises(CheckpointError, match=r"model\.safetensors: 7 bytes, but manifest"):
         load_weights(tmp_path / "ckpt", model)
-    with pytest.raises(CheckpointError, match="not a checkpoint"):
+    with pytest.raises(CheckpointError, match="nothing: no checkpoint: the path does not exist"):
         load_config(tmp_path / "nothing")

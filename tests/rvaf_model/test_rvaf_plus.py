@@ -153,7 +153,7 @@ def test_adapter_checkpoint_round_trip(encoder_dir: Path, tmp_path: Path, random
     save_checkpoint(tmp_path / "ckpt", config, model)
 
     files = {p.name for p in (tmp_path / "ckpt").iterdir()}
-    assert files == {"config.json", ADAPTER_FILE, BASE_ENCODER_FILE}  # no model.safetensors
+    assert files == {"config.json", ADAPTER_FILE, BASE_ENCODER_FILE, "manifest.json"}  # no model
     from safetensors.torch import load_file
 
     stored = set(load_file(tmp_path / "ckpt" / ADAPTER_FILE))
@@ -244,7 +244,11 @@ def test_hugging_face_layouts_give_the_same_encoder(tmp_path: Path) -> None:
 def test_rvaf_checkpoints_keep_their_format(tmp_path: Path) -> None:
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "ckpt", tiny(), RVAFModel(tiny(), TEXT_DIM))
-    assert {p.name for p in (tmp_path / "ckpt").iterdir()} == {"config.json", MODEL_FILE}
+    assert {p.name for p in (tmp_path / "ckpt").iterdir()} == {
+        "config.json",
+        MODEL_FILE,
+        "manifest.json",
+    }
     assert "sam2" not in json.loads((tmp_path / "ckpt" / "config.json").read_text())["config"]
     assert load_config(tmp_path / "ckpt") == tiny()
 

@@ -69,7 +69,7 @@ def test_an_empty_dataset_is_refused_before_training(tmp_path: Path) -> None:
         creator="t",
         cameras=["a"],
         image_size=(8, 8),
-        scene_bounds=(0, 0, 0, 1, 1, 1),
+        scene_bounds=tiny().scene_bounds,
         tasks={"x": 1},
         config={},
     )

@@ -22,9 +22,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
-from rvaf_model.checkpoint import CheckpointError
+from rvaf_model.checkpoint import (
+    CheckpointError,
+    apply_weights,
+    read_checkpoint_json,
+    read_checkpoint_tensors,
+)
 
 ADAPTER_FILE = "adapter.safetensors"
 BASE_ENCODER_FILE = "base_encoder.json"
@@ -65,12 +70,9 @@ def write_adapter(directory: Path, model: torch.nn.Module) -> None:
 def base_encoder_record(directory: Path) -> dict[str, Any]:
     """The ``base_encoder.json`` of an RVAF++ checkpoint."""
     path = Path(directory) / BASE_ENCODER_FILE
-    if not path.is_file():
+    if not path.exists():
         raise CheckpointError(f"{directory}: {BASE_ENCODER_FILE} is missing (not RVAF++?)")
-    try:
-        record = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise CheckpointError(f"{path} is not valid JSON: {error}") from None
+    record = read_checkpoint_json(Path(directory), BASE_ENCODER_FILE)
     if not isinstance(record, dict) or not isinstance(record.get("fingerprint"), str):
         raise CheckpointError(f"{path}: expected an object with a 'fingerprint', got {record!r}")
     return record
@@ -89,18 +91,11 @@ def read_adapter(directory: Path, model: torch.nn.Module) -> None:
             "same weights. Pass --encoder-weights with the weights it was trained on"
         )
     path = directory / ADAPTER_FILE
-    if not path.is_file():
-        raise CheckpointError(f"{directory}: {ADAPTER_FILE} is missing")
-    try:
-        weights = load_file(path)
-    except Exception as error:  # safetensors raises its own error types
-        raise CheckpointError(f"{path} cannot be read: {error}") from None
+    weights = read_checkpoint_tensors(directory, ADAPTER_FILE)
     frozen = frozen_base_names(model)
     stray = sorted(set(weights) & frozen)
-    missing, unexpected = model.load_state_dict(weights, strict=False)
-    missing = sorted(set(missing) - frozen)
-    if missing or unexpected or stray:
+    if stray:
         raise CheckpointError(
-            f"{path} does not fit the model: missing {missing[:5]}, unexpected "
-            f"{unexpected[:5]}, base weights that belong to SAM2 {stray[:5]}"
+            f"{path} does not fit the model: it holds base weights that belong to SAM2 {stray[:5]}"
         )
+    apply_weights(path, model, weights, ignore=frozen)

@@ -38,7 +38,7 @@ import torch
 from einops import rearrange, reduce
 
 from ampattention import AmpAttention
-from rvaf_core.dataset_files import write_bytes_atomic
+from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_model.model import RVAFModel
 from rvaf_model.renderer import DEPTH, EMPTY_DEPTH, RGB, VirtualViewRenderer
 

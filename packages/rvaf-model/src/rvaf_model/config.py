@@ -12,6 +12,8 @@ nothing of RVAF++ is built and the config's JSON has no ``sam2`` key, exactly as
 from __future__ import annotations
 
 import dataclasses
+import types
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -63,15 +65,7 @@ class Sam2Settings:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Sam2Settings:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown Sam2Settings fields {sorted(unknown)}")
-        values = dict(data)
-        for name in ("lora_targets", "upsample_channels"):
-            if name in values:
-                values[name] = tuple(values[name])
-        return cls(**values)
+        return cls(**_checked_fields(cls, data))
 
 
 @dataclass(frozen=True)
@@ -192,17 +186,94 @@ class RVAFConfig:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> RVAFConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown RVAFConfig fields {sorted(unknown)}")
-        values = dict(data)
-        for name in ("views", "scene_bounds"):
-            if name in values:
-                values[name] = tuple(values[name])
+        """The config of ``to_json``'s output; ``ValueError`` names a field that is unknown or
+        of the wrong type (so that ``__post_init__`` only ever sees values of the right kind)."""
+        values = _checked_fields(cls, data)
         if values.get("sam2") is not None:
             values["sam2"] = Sam2Settings.from_json(values["sam2"])
         return cls(**values)
+
+
+def _checked_fields(cls: type, data: object) -> dict[str, Any]:
+    """The fields of dataclass ``cls`` in the JSON object ``data``, each checked against its
+    annotation (JSON lists become tuples where the field is a tuple)."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__} must be a JSON object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {sorted(unknown)}")
+    values = {}
+    for name, value in data.items():
+        converted = _json_value(value, hints[name])
+        if converted is _WRONG:
+            raise ValueError(
+                f"{cls.__name__}.{name} must be {_describe(hints[name])}, got {value!r}"
+            )
+        values[name] = converted
+    return values
+
+
+_WRONG = object()
+
+
+def _json_value(value: Any, hint: Any) -> Any:
+    """``value`` as a value of type ``hint`` (a JSON list as a tuple), or ``_WRONG``."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for option in args:
+            converted = _json_value(value, option)
+            if converted is not _WRONG:
+                return converted
+        return _WRONG
+    if hint is type(None):
+        return None if value is None else _WRONG
+    if origin is Literal:
+        return value if isinstance(value, str) and value in args else _WRONG
+    if hint is bool:
+        return value if isinstance(value, bool) else _WRONG
+    if hint is int:
+        return value if isinstance(value, int) and not isinstance(value, bool) else _WRONG
+    if hint is float:
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        return float(value) if number else _WRONG
+    if hint is str:
+        return value if isinstance(value, str) else _WRONG
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            return _WRONG
+        element_hints = [args[0]] * len(value) if args[-1:] == (Ellipsis,) else list(args)
+        if len(element_hints) != len(value):
+            return _WRONG
+        items = [_json_value(v, h) for v, h in zip(value, element_hints, strict=True)]
+        return _WRONG if any(i is _WRONG for i in items) else tuple(items)
+    if origin is dict or hint is dict:
+        return value if isinstance(value, dict) else _WRONG
+    if dataclasses.is_dataclass(hint):  # a nested settings object, converted by its from_json
+        return value if isinstance(value, dict) else _WRONG
+    raise TypeError(f"no JSON rule for the annotation {hint!r}")
+
+
+def _describe(hint: Any) -> str:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(a) for a in args)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    if origin is tuple:
+        if args[-1:] == (Ellipsis,):
+            plural = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}
+            return f"a list of {plural.get(args[0], _describe(args[0]))}"
+        return f"a list of {len(args)} ({', '.join(_describe(a) for a in args)})"
+    if hint is type(None):
+        return "null"
+    if dataclasses.is_dataclass(hint):
+        return "an object"
+    names = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+    return names.get(hint, "an object" if origin is dict or hint is dict else str(hint))
 
 
 def paper() -> RVAFConfig:

@@ -14,7 +14,13 @@ import torch
 
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_model.batch import Batch
-from rvaf_model.checkpoint import CheckpointError, load_config, load_weights, training_cameras
+from rvaf_model.checkpoint import (
+    CheckpointError,
+    load_config,
+    load_weights,
+    training_cameras,
+    verify_checkpoint,
+)
 from rvaf_model.config import RVAFConfig
 from rvaf_model.model import Prediction, RVAFModel
 from rvaf_model.point_cloud import cube_to_base, pad_point_clouds
@@ -52,7 +58,11 @@ class RVAFPolicy:
     ) -> RVAFPolicy:
         """``encoder_weights``: RVAF++ only, where SAM2's base weights are now, in place of the
         location the checkpoint remembers (``config.sam2.weights``)."""
+        # Everything about the checkpoint's files is checked before the text encoder and the
+        # model are built (seconds, and progress output), so a damaged one is refused at once.
         config = load_config(Path(directory))
+        cameras = training_cameras(Path(directory))
+        verify_checkpoint(Path(directory))
         if encoder_weights is not None:
             if config.sam2 is None:
                 raise CheckpointError(f"{directory} is not RVAF++: it has no SAM2 encoder to load")
@@ -66,7 +76,6 @@ class RVAFPolicy:
         )
         model = RVAFModel(config, encoder.dim)
         load_weights(Path(directory), model)
-        cameras = training_cameras(Path(directory))
         return cls(model, encoder, device=device, cameras=cameras)
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:

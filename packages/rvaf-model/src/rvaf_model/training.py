@@ -5,6 +5,14 @@ augmentation from (seed, s, position in the global batch): the data a step sees 
 nothing but the seed and the step, so a resumed run continues exactly where it stopped, and
 N processes see together exactly the batch one process would (each takes its slice). DDP
 averages the gradients of the slices, which equals the gradient of the global batch.
+
+Resuming (``out/checkpoint`` there): the checkpoint is first recovered from whatever an
+interrupted save left, then checked before anything is trained or written: its ``config.json``
+must be this run's config, ``training.json`` a valid step and generator state, the weights and
+the optimizer's state must fit (``rvaf_model.checkpoint``; every fault is a ``CheckpointError``
+naming the file). Run output without a checkpoint (``metrics.csv`` of a run whose checkpoint is
+gone) is refused rather than overwritten by a run from step 0. ``metrics.csv`` keeps one row per
+step: the rows a crash logged after the last checkpoint are dropped when the run resumes.
 """
 
 from __future__ import annotations
@@ -12,7 +20,9 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import math
 import os
+import re
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -24,15 +34,21 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from rvaf_core.dataset import Dataset, DatasetError
-from rvaf_core.dataset_files import write_bytes_atomic
+from rvaf_core.atomic_files import temp_name, write_bytes_atomic
+from rvaf_core.dataset import Dataset
 from rvaf_model.augmentation import augment
 from rvaf_model.checkpoint import (
+    CONFIG_FILE,
+    CheckpointError,
+    TrainingState,
+    load_config,
     load_optimizer,
     load_training_state,
     load_weights,
+    recover_checkpoint,
+    restore_rng,
     save_checkpoint,
-    set_rng_state,
+    verify_checkpoint,
 )
 from rvaf_model.config import RVAFConfig
 from rvaf_model.model import RVAFModel
@@ -58,15 +74,27 @@ class TrainOptions:
     progress: bool = True
     tasks: tuple[str, ...] | None = None  # train on these tasks of the dataset only
     stop_at: int | None = None  # end this run (with a checkpoint) at this step, to resume later
+    include_failed: bool = False  # train on failed demonstrations too (success = false)
 
 
 @dataclass(frozen=True)
 class TrainResult:
     out: Path
-    steps: int
-    final_metrics: dict[str, float]
+    steps: int  # the step the checkpoint is at when this run ends
+    final_metrics: dict[str, float]  # of the last step trained (or the checkpoint's, if none)
     seconds: float
-    samples_per_second: float
+    samples_per_second: float  # 0 when nothing was trained
+    start_step: int = 0  # the step this run began at (> 0 when it resumed)
+
+    @property
+    def trained_steps(self) -> int:
+        """Steps trained by this run (0 when the checkpoint was already at the end)."""
+        return self.steps - self.start_step
+
+
+class TrainingError(ValueError):
+    """A training run refused before it starts: a device that is not there, an output
+    directory that cannot be written."""
 
 
 def _distributed() -> tuple[int, int]:
@@ -77,6 +105,49 @@ def _distributed() -> tuple[int, int]:
         dist.init_process_group(backend)
     rank = dist.get_rank() if dist.is_initialized() else 0
     return rank, world
+
+
+def check_device(choice: str) -> str:
+    """``choice`` if it names a device this machine has, else ``TrainingError``."""
+    if choice not in ("auto", "cpu", "cuda") and not re.fullmatch(r"cuda:\d+", choice):
+        raise TrainingError(f"--device must be auto, cpu, cuda or cuda:N, got {choice!r}")
+    if choice.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise TrainingError(
+                f"--device {choice}: CUDA is not available on this machine (torch "
+                f"{torch.__version__}); use --device cpu or auto"
+            )
+        count = torch.cuda.device_count()
+        if ":" in choice and int(choice.split(":")[1]) >= count:
+            raise TrainingError(f"--device {choice}: this machine has {count} CUDA device(s)")
+    return choice
+
+
+def resolve_device(choice: str) -> str:
+    """The device ``choice`` (checked by :func:`check_device`) stands for: "auto" is CUDA
+    when there is one, else the CPU."""
+    if choice == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return choice
+
+
+def check_output_directory(out: Path) -> None:
+    """``TrainingError`` unless ``out`` is, or can be made as, a directory this process can
+    write in: tried for real (a temporary directory made and removed at once), since
+    permission bits say nothing for root or on a read-only or virtual file system."""
+    out = Path(out)
+    existing = next((p for p in (out, *out.parents) if os.path.lexists(p)), Path("."))
+    if not existing.is_dir():
+        where = "exists and is not a directory" if existing == out else f"{existing} is a file"
+        raise TrainingError(f"--out {out}: {where}")
+    probe = existing / temp_name("write-check")
+    try:
+        probe.mkdir()
+        probe.rmdir()
+    except OSError as err:
+        raise TrainingError(
+            f"--out {out}: cannot write in {existing}: {err.strerror or err}"
+        ) from None
 
 
 def _device(choice: str, rank: int) -> torch.device:
@@ -128,44 +199,68 @@ def _make_optimizer(model: torch.nn.Module, config: RVAFConfig, world: int):
 
 
 def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
-    rank, world = _distributed()
-    device = _device(options.device, rank)
+    """Train (or resume) the run in ``options.out``.
+
+    Refused before anything is loaded or written: ``TrainingError`` (device, output
+    directory), ``CheckpointError`` (a damaged checkpoint, another config, run output without
+    a checkpoint), ``DatasetError`` (the data)."""
+    device_choice = check_device(options.device)
+    out = Path(options.out)
+    checkpoint = out / CHECKPOINT_DIR
     total_steps = options.steps or config.steps
+    check_output_directory(out)
+    rank, world = _distributed()
+    if rank == 0:
+        recover_checkpoint(checkpoint)
+        _refuse_output_without_checkpoint(out, checkpoint)
+    if dist.is_initialized():
+        dist.barrier()  # the other processes read the checkpoint rank 0 recovered
+    state = _resume_state(checkpoint, config)
+    start = state.step if state is not None else 0
+    end = min(total_steps, options.stop_at) if options.stop_at is not None else total_steps
+    if start >= end:
+        logger.info(
+            "nothing to train: the checkpoint is at step %d, the run ends at %d", start, end
+        )
+        return TrainResult(out, start, dict(state.metrics) if state else {}, 0.0, 0.0, start)
+    device = _device(device_choice, rank)
     torch.manual_seed(options.seed)
-    samples = load_samples(
-        options.data,
-        config,
-        tasks=list(options.tasks) if options.tasks else None,
-        progress=options.progress and rank == 0,
-    )
-    if not samples:
-        raise DatasetError(f"{options.data}: no training samples")
-    # Stored with the checkpoint: the policy then uses exactly these cameras at test time.
-    cameras = list(Dataset(options.data).cameras)
     text_encoder = make_text_encoder(
         config.text_encoder,
         clip_weights=config.clip_weights,
         max_tokens=config.text_tokens,
         device=device,
     )
-    model = RVAFModel(config, text_encoder.dim).to(device)
-    out = Path(options.out)
-    checkpoint = out / CHECKPOINT_DIR
+    model = RVAFModel(config, text_encoder.dim)
     optimizer = _make_optimizer(model, config, world)
-    start = 0
-    if (checkpoint / "config.json").is_file():
+    if state is not None:
+        # Before the data is loaded (seconds to minutes), and on the CPU: a checkpoint that
+        # does not fit is refused early and the same way on every device; the optimizer's
+        # state follows its parameters to the device below.
         load_weights(checkpoint, model)
         load_optimizer(checkpoint, optimizer)
-        state = load_training_state(checkpoint)
-        start = int(state.get("step", 0))
-        set_rng_state(state.get("rng", {}))
+        restore_rng(state)
         logger.info("resuming from step %d", start)
+    # The samples draw from numpy generators only, so loading them here leaves torch's
+    # generator (the weights' initialisation above, the dropout below) as it was.
+    samples = load_samples(
+        options.data,
+        config,
+        tasks=list(options.tasks) if options.tasks else None,
+        progress=options.progress and rank == 0,
+        include_failed=options.include_failed,
+    )
+    # Stored with the checkpoint: the policy then uses exactly these cameras at test time.
+    cameras = list(Dataset(options.data).cameras)
+    model.to(device)
+    _optimizer_state_to(optimizer, device)
     network = DistributedDataParallel(model) if world > 1 else model
     to_bins = partial(quaternion_to_bins, bins=config.rotation_bins)
     autocast = device.type == "cuda"
 
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
+        _drop_metrics_after(out / METRICS_FILE, start)
     metrics: dict[str, float] = {}
     bar = tqdm(
         range(start, total_steps),
@@ -176,7 +271,7 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
     )
     began = time.perf_counter()
     for step in bar:
-        if options.stop_at is not None and step >= options.stop_at:
+        if step >= end:
             break
         for group in optimizer.param_groups:
             group["lr"] = _peak_lr(config, world) * learning_rate_factor(
@@ -196,17 +291,92 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
         if rank == 0:
             _log_metrics(out, step, metrics)
             bar.set_postfix(loss=f"{metrics['loss']:.3f}")
-            last = step + 1 == total_steps or step + 1 == options.stop_at
-            if (step + 1) % options.save_every == 0 or last:
-                _save(checkpoint, config, model, optimizer, step + 1, metrics, cameras)
+            if (step + 1) % options.save_every == 0 or step + 1 == end:
+                _save(checkpoint, config, model, optimizer, step + 1, total_steps, metrics, cameras)
     seconds = time.perf_counter() - began
-    done = max(min(total_steps, options.stop_at or total_steps) - start, 0)
+    done = end - start
     if rank == 0:
         plot_loss_curve(out / METRICS_FILE, out / CURVE_FILE)
     if dist.is_initialized():
         dist.barrier()
     return TrainResult(
-        out, total_steps, metrics, seconds, done * config.batch_size * world / max(seconds, 1e-9)
+        out, end, metrics, seconds, done * config.batch_size * world / max(seconds, 1e-9), start
+    )
+
+
+def _refuse_output_without_checkpoint(out: Path, checkpoint: Path) -> None:
+    """A run directory with output but no checkpoint lost its checkpoint (or stopped before
+    the first save): starting again from step 0 would overwrite its metrics in silence."""
+    if checkpoint.exists():
+        return
+    found = [name for name in (METRICS_FILE, CURVE_FILE) if (out / name).exists()]
+    if found:
+        raise CheckpointError(
+            f"{out}: holds {', '.join(found)} but no {CHECKPOINT_DIR}/ to resume from (lost, or "
+            f"the run stopped before its first save); delete {', '.join(found)} to train "
+            "again from step 0, or use another --out"
+        )
+
+
+def _resume_state(checkpoint: Path, config: RVAFConfig) -> TrainingState | None:
+    """The checked training state of the checkpoint to resume, None for a new run."""
+    if not checkpoint.exists():
+        return None
+    saved = load_config(checkpoint)
+    differences = _config_differences(saved, config)
+    if differences:
+        raise CheckpointError(
+            f"{checkpoint / CONFIG_FILE}: the checkpoint was trained with another config ("
+            + "; ".join(differences)
+            + "); resume with the same preset and options, or use another --out"
+        )
+    state = load_training_state(checkpoint)
+    verify_checkpoint(checkpoint, resumable=True)
+    return state
+
+
+def _config_differences(saved: RVAFConfig, config: RVAFConfig) -> list[str]:
+    old, new = saved.to_json(), config.to_json()
+    # Where SAM2's base weights are may change between runs (--encoder-weights): the adapter
+    # checks their fingerprint when it is loaded, which is what matters.
+    for record in (old, new):
+        if isinstance(record.get("sam2"), dict):
+            record["sam2"] = {k: v for k, v in record["sam2"].items() if k != "weights"}
+    return [
+        f"{key}: checkpoint {old.get(key)!r}, this run {new.get(key)!r}"
+        for key in sorted(set(old) | set(new))
+        if old.get(key) != new.get(key)
+    ]
+
+
+def _optimizer_state_to(optimizer: torch.optim.Optimizer, device: torch.device) -> None:
+    for entries in optimizer.state.values():
+        for name, value in entries.items():
+            if isinstance(value, torch.Tensor):
+                entries[name] = value.to(device)
+
+
+def _drop_metrics_after(path: Path, start: int) -> None:
+    """Keep the rows of ``metrics.csv`` before step ``start``: the rows of later steps were
+    logged by a run that crashed before it saved them, and are about to be trained again."""
+    if not path.exists():
+        return
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        fields = reader.fieldnames
+        rows = list(reader)
+    if not fields or "step" not in fields:
+        raise CheckpointError(f"{path}: not a metrics file (no 'step' column); move it away")
+    kept = [r for r in rows if (r.get("step") or "").isdigit() and int(r["step"]) < start]
+    if len(kept) == len(rows):
+        return
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(kept)
+    write_bytes_atomic(path, text.getvalue().encode())
+    logger.info(
+        "%s: dropped %d rows from step %d on (trained again)", path, len(rows) - len(kept), start
     )
 
 
@@ -221,9 +391,15 @@ def _save(
     model: torch.nn.Module,
     optimizer,
     step: int,
+    total_steps: int,
     metrics: dict[str, float],
     cameras: list[str],
 ) -> None:
+    # The metrics rows up to this step become durable with the checkpoint that covers them.
+    metrics_file = checkpoint.parent / METRICS_FILE
+    if metrics_file.exists():
+        with metrics_file.open("rb") as handle:
+            os.fsync(handle.fileno())
     save_checkpoint(
         checkpoint,
         config,
@@ -231,7 +407,9 @@ def _save(
         optimizer,
         {
             "step": step,
-            "metrics": metrics,
+            "total_steps": total_steps,
+            # Strict JSON has no NaN: a diverged loss is recorded as null.
+            "metrics": {k: (v if math.isfinite(v) else None) for k, v in metrics.items()},
             "cameras": cameras,
             "rng": {"torch": torch.get_rng_state().tolist()},
         },

@@ -4,6 +4,12 @@ Each sample is (observation at the previous keyframe → target keyframe action)
 format defines. Point clouds are fused and cropped once (``point_cloud.fuse_observation``) and
 subsampled to ``max_points`` with a generator seeded by the sample's position, so a dataset
 always gives the same samples.
+
+The model's cube is the config's ``scene_bounds``: a dataset recorded with other bounds is
+refused (its points would be cropped and its targets mapped to a cube they were not recorded
+in), and so is a target outside the bounds (its translation heatmap would be all zero, a
+sample that teaches nothing but noise). Failed demonstrations (``success`` false in
+``episode.json``) are left out unless asked for, and how many were is logged.
 """
 
 from __future__ import annotations
@@ -82,28 +88,83 @@ def make_sample(
     )
 
 
+def check_scene_bounds(dataset: Dataset, config: RVAFConfig) -> None:
+    """``DatasetError`` unless the dataset was recorded in the config's scene bounds.
+
+    Refused rather than warned about: with other bounds every point cloud is cropped to a box
+    it was not recorded in and every target lands elsewhere in the cube, which trains a model
+    that looks fine in its loss curve and fails on the robot.
+    """
+    recorded = np.asarray(dataset.scene_bounds, dtype=np.float64)
+    model = np.asarray(config.scene_bounds, dtype=np.float64)
+    if not np.allclose(recorded, model, rtol=0.0, atol=1e-9):
+        raise DatasetError(
+            f"{dataset.root / 'dataset.json'}: scene_bounds {recorded.tolist()} differ from the "
+            f"model config's {model.tolist()}; train with a config whose scene_bounds are the "
+            "dataset's (dataclasses.replace(config, scene_bounds=...))"
+        )
+
+
+def check_target(action: KeyframeAction, bounds: tuple[float, ...], where: str) -> None:
+    """``DatasetError`` naming ``where`` if the action's position is outside the bounds."""
+    lower, upper = np.asarray(bounds[:3]), np.asarray(bounds[3:])
+    position = np.asarray(action.position, dtype=np.float64)
+    if np.any(position < lower) or np.any(position > upper):
+        raise DatasetError(
+            f"{where}: target position {np.round(position, 4).tolist()} m is outside the scene "
+            f"bounds {list(bounds)}: its translation target would be an all-zero heatmap"
+        )
+
+
 def load_samples(
-    data: Path | str, config: RVAFConfig, *, tasks: list[str] | None = None, progress: bool = True
+    data: Path | str,
+    config: RVAFConfig,
+    *,
+    tasks: list[str] | None = None,
+    progress: bool = True,
+    include_failed: bool = False,
 ) -> list[Sample]:
-    """Every training sample of the dataset at ``data``; raises ``DatasetError`` up front for an
-    empty dataset or an unreadable episode."""
+    """Every training sample of the dataset at ``data``; raises ``DatasetError`` up front for
+    other scene bounds, an empty dataset, an unreadable episode or a target outside the
+    bounds. Failed demonstrations are left out (and counted in the log) unless
+    ``include_failed``."""
     dataset = Dataset(data)
+    check_scene_bounds(dataset, config)
     episodes = [e for e in dataset.episodes() if tasks is None or e[0] in tasks]
     if not episodes:
         raise DatasetError(
             f"{data}: the dataset has no complete episode" + (f" of tasks {tasks}" if tasks else "")
         )
     samples: list[Sample] = []
+    failed: list[tuple[str, int]] = []
     for position, (task, index) in enumerate(
         tqdm(episodes, desc="load dataset", unit="episode", disable=not progress)
     ):
         episode = dataset.load_episode(task, index)
+        if not episode.success and not include_failed:
+            failed.append((task, index))
+            continue
         rng = np.random.default_rng(position)
         for step, (observation, action) in enumerate(episode.samples()):
+            where = f"{dataset.root / 'episodes' / task / f'{index:06d}'}: keyframe {step}"
+            check_target(action, config.scene_bounds, where)
             samples.append(
                 make_sample(observation, action, episode.instruction, step, config, rng, task)
             )
-    logger.info("loaded %d samples from %d episodes", len(samples), len(episodes))
+    if failed:
+        logger.warning(
+            "%s: left out %d failed demonstrations (success = false), e.g. %s; "
+            "include_failed=True (rvaf train --include-failed) trains on them too",
+            data,
+            len(failed),
+            [f"{t}/{i:06d}" for t, i in failed[:3]],
+        )
+    if not samples:
+        raise DatasetError(
+            f"{data}: no training samples"
+            + (f": all {len(failed)} demonstrations failed (success = false)" if failed else "")
+        )
+    logger.info("loaded %d samples from %d episodes", len(samples), len(episodes) - len(failed))
     return samples
 
 
