@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from rvaf_cli.quickstart import DEFAULT_TASKS, collect_demonstrations
-from rvaf_core.dataset_files import write_bytes_atomic, write_json_atomic
+from rvaf_core.atomic_files import write_bytes_atomic, write_json_atomic
 
 VARIANTS = ("amp", "amp_no_cmrr", "standard")
 RESULT_FILE = "result.json"

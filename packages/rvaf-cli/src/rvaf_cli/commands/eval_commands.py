@@ -29,10 +29,17 @@ def eval_command(
     ] = None,
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
-    from rvaf_model.checkpoint import CheckpointError
+    from rvaf_cli.errors import fail, refused
+    from rvaf_model.checkpoint import CheckpointError, training_cameras
     from rvaf_model.policy import RVAFPolicy
     from rvaf_model.sam2_weights import Sam2WeightsError
-    from rvaf_sim.camera_rig import CameraRigConfig
+    from rvaf_model.training import (
+        TrainingError,
+        check_device,
+        check_output_directory,
+        resolve_device,
+    )
+    from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.evaluation import EvalConfig, evaluate
     from rvaf_sim.tasks.registry import UnknownTaskError, get_task, task_names
 
@@ -45,17 +52,25 @@ def eval_command(
             tasks=tuple(names), episodes=episodes, runs=runs, max_steps=max_steps, video=video
         )
     except (UnknownTaskError, ValueError) as error:
-        raise typer.BadParameter(str(error)) from None
-    try:
+        fail(str(error))
+    with refused(TrainingError):
+        device = resolve_device(check_device(device))
+        check_output_directory(out)
+    with refused(CheckpointError):
+        cameras = training_cameras(checkpoint)
+    if cameras is not None:  # render exactly the cameras the model was trained on
+        try:
+            rig = CameraRigConfig(cameras=cameras)
+        except ValueError:
+            fail(
+                f"{checkpoint / 'training.json'}: the checkpoint was trained on cameras "
+                f"{list(cameras)}; the simulator renders {list(CAMERA_NAMES)}"
+            )
+        config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, rig=rig))
+    with refused(CheckpointError, Sam2WeightsError):
         policy = RVAFPolicy.from_checkpoint(
             checkpoint, device=device, encoder_weights=encoder_weights
         )
-    except (CheckpointError, Sam2WeightsError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(code=2) from None
-    if policy.cameras is not None:  # render exactly the cameras the model was trained on
-        rig = CameraRigConfig(cameras=policy.cameras)
-        config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, rig=rig))
     report = evaluate(policy, config, out=out)
     typer.echo(report.markdown())
     typer.echo(f"results: {out / 'results.md'}, {out / 'results.json'}")

@@ -25,8 +25,15 @@ def train_command(
         str | None, typer.Option("--attention", help="amp, amp_no_cmrr or standard.")
     ] = None,
     seed: Annotated[int, typer.Option("--seed", min=0)] = 0,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    device: Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")] = "auto",
     save_every: Annotated[int, typer.Option("--save-every", min=1)] = 500,
+    include_failed: Annotated[
+        bool,
+        typer.Option(
+            "--include-failed",
+            help="Train on failed demonstrations (success = false) too; left out by default.",
+        ),
+    ] = False,
     encoder_weights: Annotated[
         str | None,
         typer.Option(
@@ -40,11 +47,23 @@ def train_command(
     """Train RVAF (one process, or many under torchrun) and write checkpoint/ and curves."""
     import dataclasses
 
+    from rvaf_cli.errors import fail, refused
     from rvaf_core.dataset import DatasetError
+    from rvaf_model.checkpoint import CheckpointError
     from rvaf_model.config import preset as make_preset
     from rvaf_model.sam2_weights import Sam2WeightsError
-    from rvaf_model.training import TrainOptions, train
+    from rvaf_model.training import (
+        TrainingError,
+        TrainOptions,
+        check_device,
+        check_output_directory,
+        train,
+    )
 
+    # What costs nothing to check is checked before the data is loaded or a directory made.
+    with refused(TrainingError):
+        check_device(device)
+        check_output_directory(out)
     try:
         config = make_preset(preset)
         if attention is not None:
@@ -58,20 +77,30 @@ def train_command(
                 config, sam2=dataclasses.replace(config.sam2, weights=location)
             )
     except ValueError as error:
-        raise typer.BadParameter(str(error)) from None
-    try:
-        result = train(
-            config,
-            TrainOptions(
-                data=data, out=out, steps=steps, seed=seed, device=device, save_every=save_every
-            ),
-        )
-    except (DatasetError, Sam2WeightsError) as error:
-        typer.echo(f"error: {error}", err=True)
-        raise typer.Exit(code=2) from None
-    typer.echo(
-        f"trained {result.steps} steps in {result.seconds:.0f} s "
-        f"({result.samples_per_second:.1f} samples/s); final loss "
-        f"{result.final_metrics.get('loss', float('nan')):.4f}"
+        fail(str(error))
+    options = TrainOptions(
+        data=data,
+        out=out,
+        steps=steps,
+        seed=seed,
+        device=device,
+        save_every=save_every,
+        include_failed=include_failed,
     )
+    with refused(DatasetError, CheckpointError, TrainingError, Sam2WeightsError):
+        result = train(config, options)
+    loss = result.final_metrics.get("loss")
+    loss_text = f"{loss:.4f}" if isinstance(loss, int | float) else "not recorded"
+    if result.trained_steps == 0:
+        typer.echo(
+            f"nothing to train: the checkpoint is at step {result.steps}, the run ends at step "
+            f"{steps or config.steps}; its last loss {loss_text}"
+        )
+    else:
+        resumed = f", resumed at step {result.start_step}" if result.start_step else ""
+        typer.echo(
+            f"trained {result.trained_steps} steps (to step {result.steps}{resumed}) in "
+            f"{result.seconds:.0f} s ({result.samples_per_second:.1f} samples/s); final loss "
+            f"{loss_text}"
+        )
     typer.echo(f"checkpoint: {out / 'checkpoint'}; curves: {out / 'loss_curve.png'}")
