@@ -4,7 +4,7 @@ files, bogus steps. Each fault is recovered from, or refused with a ``Checkpoint
 the file, before anything of the run is overwritten.
 
 One real run is trained once (the tiny preset, 2 steps, a checkpoint after each, on a
-collected dataset); every test works on its own copy.
+collected_dataset dataset); every test works on its own copy.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from rvaf_model.checkpoint import CheckpointError, load_config, load_weights, sa
 from rvaf_model.config import tiny
 from rvaf_model.model import RVAFModel
 from rvaf_model.training import TrainOptions, train
-from rvaf_sim.collect import CollectConfig, collect
 
 CONFIG = tiny()
 TEXT_DIM = 384  # the default text encoder's (MiniLM) width, which training uses
@@ -35,14 +34,6 @@ class Crash(BaseException):
     """A kill -9 at this point: no handler of the code under test runs."""
 
 
-@pytest.fixture(scope="module")
-def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("collected") / "data"
-    config = CollectConfig(tasks=("reach_target",), episodes=2, out=out, isolate=True)
-    assert len(collect(config, progress=False).written) == 2
-    return out
-
-
 def _train(data: Path, out: Path, steps: int, **options: object):
     return train(
         CONFIG,
@@ -50,26 +41,11 @@ def _train(data: Path, out: Path, steps: int, **options: object):
     )
 
 
-@pytest.fixture(scope="module")
-def trained(collected: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("trained") / "run"
-    _train(collected, run, steps=2)
-    return run
-
-
 @pytest.fixture
-def run(trained: Path, tmp_path: Path) -> Path:
+def run(trained_run: Path, tmp_path: Path) -> Path:
     copy = tmp_path / "run"
-    shutil.copytree(trained, copy)
+    shutil.copytree(trained_run, copy)
     return copy
-
-
-def snapshot(root: Path) -> dict[str, bytes | None]:
-    """Every path under ``root`` with its bytes (None for a directory)."""
-    return {
-        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(root.rglob("*"))
-    }
 
 
 def _metric_steps(run: Path) -> list[int]:
@@ -107,17 +83,17 @@ def _crash_on_rename(monkeypatch: pytest.MonkeyPatch, checkpoint: Path, which: i
 
 
 def test_a_crash_between_the_renames_resumes_from_the_new_checkpoint(
-    collected: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    collected_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The probe's case: the old checkpoint moved aside, the new one not yet in place."""
     run = tmp_path / "run"
     _crash_on_rename(monkeypatch, run / "checkpoint", which=2)  # the save after step 2
     with pytest.raises(Crash):
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     monkeypatch.undo()
     assert not (run / "checkpoint").exists()
 
-    result = _train(collected, run, steps=3)
+    result = _train(collected_dataset, run, steps=3)
     assert (result.start_step, result.steps) == (2, 3)  # resumed, not restarted at 0
     assert _metric_steps(run) == [0, 1, 2]  # one row per step
     assert sorted(p.name for p in run.iterdir()) == ["checkpoint", "loss_curve.png", "metrics.csv"]
@@ -178,39 +154,45 @@ def test_every_file_of_a_checkpoint_is_synced(tmp_path: Path, monkeypatch: pytes
 # ------------------------------------------------------------------------- 7: no litter
 
 
-def test_leftovers_of_interrupted_saves_are_deleted_on_resume(collected: Path, run: Path) -> None:
+def test_leftovers_of_interrupted_saves_are_deleted_on_resume(
+    collected_dataset: Path, run: Path
+) -> None:
     pid = _dead_pid()
     for name in (f".tmp-{pid}-checkpoint", f".old-{pid}-checkpoint", f".tmp-checkpoint-{pid}-ab"):
         (run / name).mkdir()  # older saves' names, and this version's staged directory
         (run / name / "model.safetensors").write_bytes(b"\0" * 1000)
-    _train(collected, run, steps=3)
+    _train(collected_dataset, run, steps=3)
     assert sorted(p.name for p in run.iterdir()) == ["checkpoint", "loss_curve.png", "metrics.csv"]
 
 
-def test_a_resume_adds_no_duplicate_metrics_rows(collected: Path, run: Path) -> None:
+def test_a_resume_adds_no_duplicate_metrics_rows(collected_dataset: Path, run: Path) -> None:
     # A crash after the row of step 2 was logged but before step 3's checkpoint was saved.
     rows = (run / "metrics.csv").read_text().splitlines()
     (run / "metrics.csv").write_text("\n".join([*rows, "2" + rows[-1][1:]]) + "\n")
     assert _metric_steps(run) == [0, 1, 2]
-    _train(collected, run, steps=4)
+    _train(collected_dataset, run, steps=4)
     assert _metric_steps(run) == [0, 1, 2, 3]
 
 
-def test_an_older_saves_interrupted_rename_is_refused_and_named(collected: Path, run: Path) -> None:
+def test_an_older_saves_interrupted_rename_is_refused_and_named(
+    collected_dataset: Path, run: Path, snapshot
+) -> None:
     """What version 1 left in the probe: checkpoint missing, the previous one aside."""
     pid = _dead_pid()
     (run / "checkpoint").rename(run / f".old-{pid}-checkpoint")
     before = snapshot(run)
     with pytest.raises(CheckpointError, match=f"previous checkpoint in .*old-{pid}-checkpoint"):
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     assert snapshot(run) == before
 
 
-def test_metrics_without_a_checkpoint_are_not_overwritten(collected: Path, run: Path) -> None:
+def test_metrics_without_a_checkpoint_are_not_overwritten(
+    collected_dataset: Path, run: Path, snapshot
+) -> None:
     shutil.rmtree(run / "checkpoint")
     before = snapshot(run)
     with pytest.raises(CheckpointError, match=r"holds metrics\.csv, loss_curve\.png but no checkp"):
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     assert snapshot(run) == before
 
 
@@ -221,16 +203,6 @@ def _edit_json(path: Path, edit) -> None:
     data = json.loads(path.read_text())
     edit(data)
     path.write_text(json.dumps(data))
-
-
-def _rerecord_digests(checkpoint: Path) -> None:
-    """Digests recorded again after an edit, so that the check of the value itself is tested
-    (a checkpoint from before the manifests has none to redo)."""
-    if (checkpoint / "manifest.json").exists():
-        from rvaf_core.file_digests import write_manifest
-
-        (checkpoint / "manifest.json").unlink()
-        write_manifest(checkpoint, [p.name for p in checkpoint.iterdir()])
 
 
 CONFIG_FAULTS = {
@@ -253,13 +225,15 @@ CONFIG_FAULTS = {
 
 
 @pytest.mark.parametrize("case", list(CONFIG_FAULTS))
-def test_resume_checks_config_json(collected: Path, run: Path, case: str) -> None:
+def test_resume_checks_config_json(
+    collected_dataset: Path, run: Path, case: str, snapshot, rerecord_digests
+) -> None:
     damage, match = CONFIG_FAULTS[case]
     damage(run / "checkpoint" / "config.json")
-    _rerecord_digests(run / "checkpoint")
+    rerecord_digests(run / "checkpoint")
     before = snapshot(run)
     with pytest.raises(CheckpointError, match=match):
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     assert snapshot(run) == before  # resumed over and overwritten: not any more
 
 
@@ -277,24 +251,28 @@ STEP_FAULTS = {
 
 
 @pytest.mark.parametrize("case", list(STEP_FAULTS))
-def test_resume_checks_training_json(collected: Path, run: Path, case: str) -> None:
+def test_resume_checks_training_json(
+    collected_dataset: Path, run: Path, case: str, snapshot, rerecord_digests
+) -> None:
     changes, match = STEP_FAULTS[case]
     _edit_json(run / "checkpoint" / "training.json", lambda d: d.update(changes))
-    _rerecord_digests(run / "checkpoint")
+    rerecord_digests(run / "checkpoint")
     before = snapshot(run)
     with pytest.raises(CheckpointError, match=match) as error:
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     assert "training.json" in str(error.value)
     assert snapshot(run) == before
 
 
-def test_a_checkpoint_at_the_end_trains_nothing_and_says_so(collected: Path, run: Path) -> None:
+def test_a_checkpoint_at_the_end_trains_nothing_and_says_so(
+    collected_dataset: Path, run: Path, snapshot
+) -> None:
     before = snapshot(run)
-    result = _train(collected, run, steps=2)
+    result = _train(collected_dataset, run, steps=2)
     assert (result.start_step, result.steps, result.trained_steps) == (2, 2, 0)
     assert result.samples_per_second == 0
     assert result.final_metrics["loss"] > 0  # the checkpoint's, not an empty dict
-    shorter = _train(collected, run, steps=1)  # past --steps: still step 2, nothing trained
+    shorter = _train(collected_dataset, run, steps=1)  # past --steps: still step 2, nothing trained
     assert (shorter.steps, shorter.trained_steps) == (2, 0)
     assert snapshot(run) == before
 
@@ -332,12 +310,14 @@ FILE_FAULTS = {
 
 
 @pytest.mark.parametrize("case", list(FILE_FAULTS))
-def test_a_damaged_checkpoint_file_is_named(collected: Path, run: Path, case: str) -> None:
+def test_a_damaged_checkpoint_file_is_named(
+    collected_dataset: Path, run: Path, case: str, snapshot
+) -> None:
     name, damage, match = FILE_FAULTS[case]
     damage(run / "checkpoint" / name)
     before = None if "/dev/zero" in case else snapshot(run)  # never read /dev/zero
     with pytest.raises(CheckpointError, match=match) as error:
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     assert f"checkpoint/{name}" in str(error.value)
     if before is not None:
         assert snapshot(run) == before
@@ -378,13 +358,15 @@ def _nan_weights(path: Path) -> None:
 
 
 @pytest.mark.parametrize("case", list(CONTENT_FAULTS))
-def test_contents_that_do_not_fit_are_named(collected: Path, run: Path, case: str) -> None:
+def test_contents_that_do_not_fit_are_named(
+    collected_dataset: Path, run: Path, case: str, snapshot, rerecord_digests
+) -> None:
     name, damage, match = CONTENT_FAULTS[case]
     damage(run / "checkpoint" / name)
-    _rerecord_digests(run / "checkpoint")
+    rerecord_digests(run / "checkpoint")
     before = snapshot(run)
     with pytest.raises(CheckpointError, match=match) as error:
-        _train(collected, run, steps=3)
+        _train(collected_dataset, run, steps=3)
     assert f"checkpoint/{name}" in str(error.value)
     assert snapshot(run) == before
 

@@ -4,8 +4,8 @@ problem; no traceback; nothing written that was not there before (no run directo
 checkpoint or metrics touched, no results).
 
 The commands run in-process through typer's CliRunner (one test runs them as `python -m
-rvaf_cli` too, for the real exit code and stderr). One run is trained once (tiny preset, 2
-steps) on a collected dataset; every test damages its own copy.
+rvaf_cli` too, for the real exit code and stderr). The collected dataset and the trained run
+are conftest.py's; every test damages its own copy.
 """
 
 from __future__ import annotations
@@ -22,9 +22,6 @@ import torch
 from typer.testing import CliRunner
 
 from rvaf_cli.app import app
-from rvaf_model.config import tiny
-from rvaf_model.training import TrainOptions, train
-from rvaf_sim.collect import CollectConfig, collect
 
 RVAF = [sys.executable, "-m", "rvaf_cli"]
 SYS_DIR = Path("/sys")  # a file system that refuses new entries, even to root
@@ -58,34 +55,11 @@ def assert_refused(outcome: Outcome, *fragments: str) -> str:
     return lines[0]
 
 
-def snapshot(root: Path) -> dict[str, bytes | None]:
-    """Every path under ``root`` with its bytes (None for a directory)."""
-    return {
-        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(root.rglob("*"))
-    }
-
-
-@pytest.fixture(scope="module")
-def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("collected") / "data"
-    config = CollectConfig(tasks=("reach_target",), episodes=2, out=out, isolate=True)
-    assert len(collect(config, progress=False).written) == 2
-    return out
-
-
-@pytest.fixture(scope="module")
-def trained(collected: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("trained") / "run"
-    train(tiny(), TrainOptions(data=collected, out=run, steps=2, save_every=1, progress=False))
-    return run
-
-
 @pytest.fixture
-def workspace(tmp_path: Path, trained: Path):
+def workspace(tmp_path: Path, trained_run: Path, snapshot):
     """``tmp_path`` holding a copy of the trained run and a regular file; after the test,
     nothing under it has changed."""
-    shutil.copytree(trained, tmp_path / "run")
+    shutil.copytree(trained_run, tmp_path / "run")
     (tmp_path / "file").write_text("not a directory\n")
     before = snapshot(tmp_path)
     yield tmp_path
@@ -107,14 +81,16 @@ def _edit_json(path: Path, edit) -> None:
 # ------------------------------------------------------------------ 10: rvaf train
 
 
-def test_train_refuses_an_unknown_device(collected: Path, workspace: Path) -> None:
-    assert_refused(_train(collected, workspace / "new", "--device", "tpu"), "--device", "'tpu'")
+def test_train_refuses_an_unknown_device(collected_dataset: Path, workspace: Path) -> None:
+    assert_refused(
+        _train(collected_dataset, workspace / "new", "--device", "tpu"), "--device", "'tpu'"
+    )
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
-def test_train_refuses_cuda_without_cuda(collected: Path, workspace: Path) -> None:
+def test_train_refuses_cuda_without_cuda(collected_dataset: Path, workspace: Path) -> None:
     assert_refused(
-        _train(collected, workspace / "new", "--device", "cuda"), "CUDA is not available"
+        _train(collected_dataset, workspace / "new", "--device", "cuda"), "CUDA is not available"
     )
 
 
@@ -128,9 +104,9 @@ def test_train_refuses_cuda_without_cuda(collected: Path, workspace: Path) -> No
     ids=["under a file", "a file", "read-only"],
 )
 def test_train_refuses_an_unwritable_out(
-    collected: Path, workspace: Path, out, fragment: str
+    collected_dataset: Path, workspace: Path, out, fragment: str
 ) -> None:
-    assert_refused(_train(collected, out(workspace)), "--out", fragment)
+    assert_refused(_train(collected_dataset, out(workspace)), "--out", fragment)
     assert not (SYS_DIR / "rvaf-run").exists()
 
 
@@ -157,19 +133,23 @@ DAMAGE = {
 
 
 @pytest.mark.parametrize("case", list(DAMAGE))
-def test_train_refuses_a_damaged_checkpoint(collected: Path, tmp_path: Path, trained: Path, case):
+def test_train_refuses_a_damaged_checkpoint(
+    collected_dataset: Path, tmp_path: Path, trained_run: Path, case: str, snapshot
+) -> None:
     run = tmp_path / "run"
-    shutil.copytree(trained, run)
+    shutil.copytree(trained_run, run)
     name, damage = DAMAGE[case]
     damage(run / "checkpoint" / name)
     before = snapshot(tmp_path)
-    assert_refused(_train(collected, run), f"checkpoint/{name}")
+    assert_refused(_train(collected_dataset, run), f"checkpoint/{name}")
     assert snapshot(tmp_path) == before  # no step trained, no metrics row, no new curve
 
 
-def test_train_says_when_there_is_nothing_to_train(collected: Path, workspace: Path) -> None:
+def test_train_says_when_there_is_nothing_to_train(
+    collected_dataset: Path, workspace: Path
+) -> None:
     outcome = run_in_process(
-        "train", "--data", collected, "--out", workspace / "run", "--preset", "tiny",
+        "train", "--data", collected_dataset, "--out", workspace / "run", "--preset", "tiny",
         "--steps", 2,
     )  # fmt: skip
     assert outcome.code == 0, outcome.stderr
@@ -185,16 +165,6 @@ def _eval(checkpoint: Path, out: Path) -> Outcome:
         "eval", "--checkpoint", checkpoint, "--tasks", "reach_target", "--episodes", 1,
         "--runs", 1, "--max-steps", 1, "--out", out,
     )  # fmt: skip
-
-
-def _rerecord_digests(checkpoint: Path) -> None:
-    """Digests recorded again after an edit, so that the check of the value itself is tested
-    (a checkpoint from before the manifests has none to redo)."""
-    if (checkpoint / "manifest.json").exists():
-        from rvaf_core.file_digests import write_manifest
-
-        (checkpoint / "manifest.json").unlink()
-        write_manifest(checkpoint, [p.name for p in checkpoint.iterdir()])
 
 
 EVAL_FAULTS = {
@@ -225,23 +195,27 @@ EVAL_FAULTS = {
 
 
 @pytest.mark.parametrize("case", list(EVAL_FAULTS))
-def test_eval_refuses_a_damaged_checkpoint(tmp_path: Path, trained: Path, case: str) -> None:
+def test_eval_refuses_a_damaged_checkpoint(
+    tmp_path: Path, trained_run: Path, case: str, snapshot, rerecord_digests
+) -> None:
     name, damage, fragment = EVAL_FAULTS[case]
     checkpoint = tmp_path / "run" / "checkpoint"
-    shutil.copytree(trained, checkpoint.parent)
+    shutil.copytree(trained_run, checkpoint.parent)
     damage(checkpoint / name)
-    _rerecord_digests(checkpoint)
+    rerecord_digests(checkpoint)
     before = snapshot(tmp_path)
     assert_refused(_eval(checkpoint, tmp_path / "eval"), name, fragment)
     assert snapshot(tmp_path) == before  # no eval/ results
 
 
 @pytest.mark.slow
-def test_refusals_are_one_line_from_the_real_command(collected: Path, tmp_path: Path) -> None:
+def test_refusals_are_one_line_from_the_real_command(
+    collected_dataset: Path, tmp_path: Path
+) -> None:
     """The same refusals through `python -m rvaf_cli`: the real exit code and stderr (no log
     line or progress bar before the error)."""
     trained = subprocess.run(
-        [*RVAF, "train", "--data", collected, "--out", tmp_path / "x", "--device", "tpu"],
+        [*RVAF, "train", "--data", collected_dataset, "--out", tmp_path / "x", "--device", "tpu"],
         capture_output=True,
         text=True,
         timeout=300,

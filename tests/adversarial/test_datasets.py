@@ -6,7 +6,8 @@ reading it, must name an episode with a missing file instead of skipping it, and
 bit flip in images, actions or metadata (the per-episode manifest of SHA-256 digests).
 Training must refuse other scene bounds and targets outside them, and leave failed
 demonstrations out, saying so. The episode writer must survive a crash at every step of its
-directory replace. Everything starts from a real `rvaf collect` dataset.
+directory replace. Everything starts from a copy of a real `rvaf collect` dataset
+(``collected_dataset`` in conftest.py).
 """
 
 from __future__ import annotations
@@ -24,42 +25,20 @@ import pytest
 from rvaf_core.dataset import Dataset, DatasetError, DatasetWriter
 from rvaf_model.config import tiny
 from rvaf_model.training_data import load_samples
-from rvaf_sim.collect import CollectConfig, collect
 
 TASK = "reach_target"
 
 
-@pytest.fixture(scope="module")
-def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("collected") / "data"
-    # isolate: this module's process later imports torch; no GL context opens in it.
-    report = collect(
-        CollectConfig(tasks=(TASK,), episodes=2, out=out, isolate=True), progress=False
-    )
-    assert len(report.written) == 2
-    return out
-
-
 @pytest.fixture
-def data(collected: Path, tmp_path: Path) -> Path:
+def data(collected_dataset: Path, tmp_path: Path) -> Path:
     """A fresh copy of the collected dataset (symlinks kept as links)."""
     copy = tmp_path / "data"
-    shutil.copytree(collected, copy, symlinks=True)
+    shutil.copytree(collected_dataset, copy, symlinks=True)
     return copy
 
 
 def _episode_dir(data: Path, index: int = 0) -> Path:
     return data / "episodes" / TASK / f"{index:06d}"
-
-
-def _rerecord_digests(episode_dir: Path) -> None:
-    """Record the digests again after an edit that tests a check other than the digests (a
-    writer that wrote a bad value); a dataset from before the manifests has none to redo."""
-    if (episode_dir / "manifest.json").exists():
-        from rvaf_core.file_digests import write_manifest
-
-        (episode_dir / "manifest.json").unlink()
-        write_manifest(episode_dir, ["arrays.safetensors", "episode.json"])
 
 
 def _tensor_span(path: Path, key: str) -> tuple[int, int]:
@@ -190,7 +169,7 @@ def test_other_scene_bounds_are_refused_by_training(data: Path) -> None:
         load_samples(data, tiny(), progress=False)
 
 
-def test_a_target_outside_the_scene_bounds_is_named(data: Path) -> None:
+def test_a_target_outside_the_scene_bounds_is_named(data: Path, rerecord_digests) -> None:
     from safetensors.numpy import load_file, save_file
 
     arrays_path = _episode_dir(data, 1) / "arrays.safetensors"
@@ -199,20 +178,20 @@ def test_a_target_outside_the_scene_bounds_is_named(data: Path) -> None:
     actions[0, 2] = 1.5  # z above the 0.95 m ceiling: an all-zero heatmap
     arrays["keyframe_actions"] = actions
     save_file(arrays, arrays_path)
-    _rerecord_digests(_episode_dir(data, 1))
+    rerecord_digests(_episode_dir(data, 1))
     with pytest.raises(DatasetError, match="outside the scene bounds") as error:
         load_samples(data, tiny(), progress=False)
     assert f"{_episode_dir(data, 1)}: keyframe 0: target position" in str(error.value)
 
 
 def test_failed_demonstrations_are_left_out_and_counted(
-    data: Path, caplog: pytest.LogCaptureFixture
+    data: Path, caplog: pytest.LogCaptureFixture, rerecord_digests
 ) -> None:
     meta_path = _episode_dir(data, 1) / "episode.json"
     meta = json.loads(meta_path.read_text())
     meta["success"] = False
     meta_path.write_text(json.dumps(meta))
-    _rerecord_digests(_episode_dir(data, 1))
+    rerecord_digests(_episode_dir(data, 1))
     kept = Dataset(data).load_episode(TASK, 0)
     with caplog.at_level(logging.WARNING):
         samples = load_samples(data, tiny(), progress=False)

@@ -23,6 +23,7 @@ import torch
 from tqdm import tqdm
 
 from rvaf_core.dataset import Dataset, DatasetError
+from rvaf_core.dataset_format import DATASET_JSON, EPISODES_DIR, episode_dir_name
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig
@@ -99,7 +100,7 @@ def check_scene_bounds(dataset: Dataset, config: RVAFConfig) -> None:
     model = np.asarray(config.scene_bounds, dtype=np.float64)
     if not np.allclose(recorded, model, rtol=0.0, atol=1e-9):
         raise DatasetError(
-            f"{dataset.root / 'dataset.json'}: scene_bounds {recorded.tolist()} differ from the "
+            f"{dataset.root / DATASET_JSON}: scene_bounds {recorded.tolist()} differ from the "
             f"model config's {model.tolist()}; train with a config whose scene_bounds are the "
             "dataset's (dataclasses.replace(config, scene_bounds=...))"
         )
@@ -146,7 +147,9 @@ def load_samples(
             continue
         rng = np.random.default_rng(position)
         for step, (observation, action) in enumerate(episode.samples()):
-            where = f"{dataset.root / 'episodes' / task / f'{index:06d}'}: keyframe {step}"
+            where = (
+                f"{dataset.root / EPISODES_DIR / task / episode_dir_name(index)}: keyframe {step}"
+            )
             check_target(action, config.scene_bounds, where)
             samples.append(
                 make_sample(observation, action, episode.instruction, step, config, rng, task)
@@ -157,7 +160,7 @@ def load_samples(
             "include_failed=True (rvaf train --include-failed) trains on them too",
             data,
             len(failed),
-            [f"{t}/{i:06d}" for t, i in failed[:3]],
+            [f"{t}/{episode_dir_name(i)}" for t, i in failed[:3]],
         )
     if not samples:
         raise DatasetError(
