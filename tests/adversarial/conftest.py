@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import cli_refusals
 import pytest
 
 TASK = "reach_target"
@@ -37,17 +38,10 @@ def trained_run(collected_dataset: Path, tmp_path_factory: pytest.TempPathFactor
     return run
 
 
-def _snapshot(root: Path) -> dict[str, bytes | None]:
-    return {
-        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(root.rglob("*"))
-    }
-
-
 @pytest.fixture
 def snapshot() -> Callable[[Path], dict[str, bytes | None]]:
     """``snapshot(root)``: every path under ``root`` with its bytes (None for a directory)."""
-    return _snapshot
+    return cli_refusals.snapshot
 
 
 def _rerecord_digests(directory: Path) -> None:

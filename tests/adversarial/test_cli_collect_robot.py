@@ -12,63 +12,10 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from rvaf_cli.app import app
-
-RVAF = [sys.executable, "-m", "rvaf_cli"]
-SYS_DIR = Path("/sys")  # a file system that refuses new entries, even to root
-
-
-@dataclass(frozen=True)
-class Outcome:
-    code: int
-    stdout: str
-    stderr: str
-    exception: BaseException | None = None
-
-
-def run_in_process(*args: object) -> Outcome:
-    result = CliRunner().invoke(app, [str(a) for a in args])
-    exception = None if isinstance(result.exception, SystemExit) else result.exception
-    return Outcome(result.exit_code, result.stdout, result.stderr, exception)
-
-
-def run_subprocess(*args: object, timeout: float = 120) -> Outcome:
-    # os.environ as it is: a PYTHONPATH set to run this suite against other code reaches the
-    # child too.
-    result = subprocess.run(
-        [*RVAF, *(str(a) for a in args)], capture_output=True, text=True, timeout=timeout
-    )
-    return Outcome(result.returncode, result.stdout, result.stderr)
-
-
-def assert_refused(outcome: Outcome, *fragments: str) -> str:
-    """Exit code 2, one ``error:`` line on stderr containing every fragment, no traceback."""
-    context = f"exit {outcome.code}\nstdout: {outcome.stdout[-1500:]}\nstderr: {outcome.stderr}"
-    assert outcome.exception is None, f"raised {outcome.exception!r}\n{context}"
-    assert "Traceback" not in outcome.stdout + outcome.stderr, context
-    assert outcome.code == 2, context
-    lines = outcome.stderr.splitlines()
-    assert len(lines) == 1, context
-    assert lines[0].startswith("error: "), context
-    for fragment in fragments:
-        assert fragment in lines[0], f"{fragment!r} not in {lines[0]!r}"
-    return lines[0]
-
-
-def snapshot(root: Path) -> dict[str, bytes | None]:
-    """Every path under ``root`` with its bytes (None for a directory)."""
-    return {
-        str(path.relative_to(root)): None if path.is_dir() else path.read_bytes()
-        for path in sorted(root.rglob("*"))
-    }
+from cli_refusals import SYS_DIR, assert_refused, run_in_process, run_subprocess, snapshot
 
 
 @pytest.fixture
@@ -141,6 +88,22 @@ def test_collect_refuses_a_dataset_of_a_version_it_does_not_read(tmp_path: Path)
         run_in_process(*COLLECT, "--cameras", "front", "--out", tmp_path / "data"), "99"
     )
     assert "version" in line
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("mode", ["sim", "bridge-sim"])
+def test_collect_refuses_to_append_to_a_version_1_dataset(tmp_path: Path, mode) -> None:
+    """Version 1 is still read (unverified), but this writer's episodes would mix formats."""
+    make_dataset(tmp_path / "data", ("front",))
+    info = tmp_path / "data" / "dataset.json"
+    info.write_text(json.dumps(json.loads(info.read_text()) | {"format_version": 1}))
+    before = snapshot(tmp_path)
+    robot = ("--robot", "sim") if mode == "bridge-sim" else ()
+    line = assert_refused(
+        run_in_process(*COLLECT, *robot, "--cameras", "front", "--out", tmp_path / "data"),
+        "format version 1",
+    )
+    assert "new directory" in line
     assert snapshot(tmp_path) == before
 
 

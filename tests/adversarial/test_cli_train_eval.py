@@ -13,46 +13,11 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 import torch
-from typer.testing import CliRunner
-
-from rvaf_cli.app import app
-
-RVAF = [sys.executable, "-m", "rvaf_cli"]
-SYS_DIR = Path("/sys")  # a file system that refuses new entries, even to root
-
-
-@dataclass(frozen=True)
-class Outcome:
-    code: int
-    stdout: str
-    stderr: str
-    exception: BaseException | None = None
-
-
-def run_in_process(*args: object) -> Outcome:
-    result = CliRunner().invoke(app, [str(a) for a in args])
-    exception = None if isinstance(result.exception, SystemExit) else result.exception
-    return Outcome(result.exit_code, result.stdout, result.stderr, exception)
-
-
-def assert_refused(outcome: Outcome, *fragments: str) -> str:
-    """Exit code 2, one ``error:`` line on stderr containing every fragment, no traceback."""
-    context = f"exit {outcome.code}\nstdout: {outcome.stdout[-1500:]}\nstderr: {outcome.stderr}"
-    assert outcome.exception is None, f"raised {outcome.exception!r}\n{context}"
-    assert "Traceback" not in outcome.stdout + outcome.stderr, context
-    assert outcome.code == 2, context
-    lines = outcome.stderr.splitlines()
-    assert len(lines) == 1, context
-    assert lines[0].startswith("error: "), context
-    for fragment in fragments:
-        assert fragment in lines[0], f"{fragment!r} not in {lines[0]!r}"
-    return lines[0]
+from cli_refusals import RVAF, SYS_DIR, Outcome, assert_refused, run_in_process
 
 
 @pytest.fixture
@@ -97,7 +62,7 @@ def test_train_refuses_cuda_without_cuda(collected_dataset: Path, workspace: Pat
 @pytest.mark.parametrize(
     ("out", "fragment"),
     [
-        (lambda w: w / "file" / "run", "is a file"),
+        (lambda w: w / "file" / "run", "file is not a directory"),
         (lambda w: w / "file", "exists and is not a directory"),
         (lambda w: SYS_DIR / "rvaf-run", "cannot write in /sys"),
     ],

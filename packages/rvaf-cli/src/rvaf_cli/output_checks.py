@@ -3,20 +3,19 @@
 A command that fails half-way through must leave nothing it made behind: no empty
 ``dataset.json``, no directory tree made up to the level that could not be written, no robot
 connected for a dataset that cannot take its episodes. So ``rvaf collect`` and
-``rvaf calibrate`` look at their ``--out`` first: the nearest existing directory on the way must
-accept a new entry (tried for real, as a temporary directory removed at once: permission bits
-say nothing for root or on a read-only or virtual file system), and an existing dataset must be
-one this run can resume. The dataset writer checks the same again when it opens the dataset;
-these checks only move the refusal before the work.
+``rvaf calibrate`` look at their ``--out`` first: it must be creatable
+(``rvaf_core.output_paths``), and an existing dataset must be one this run can resume. The
+dataset writer checks the same again when it opens the dataset; these checks only move the
+refusal before the work, and name the option.
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
-from rvaf_core.dataset import DatasetError, DatasetInfo
+from rvaf_core import output_paths
+from rvaf_core.dataset import FORMAT_VERSION, DatasetError, DatasetInfo
 from rvaf_core.dataset_format import DATASET_JSON, TEMP_PREFIX
 
 
@@ -24,45 +23,18 @@ class OutputPathError(ValueError):
     """An output path that cannot be written: the message names the option, the path and why."""
 
 
-def _nearest_existing(path: Path) -> Path:
-    for candidate in (path, *path.parents):
-        if os.path.lexists(candidate):
-            return candidate
-    return Path(".")  # a relative path whose first component is missing: the working directory
-
-
 def check_creatable_directory(directory: Path, option: str, *, given: Path | None = None) -> None:
     """``OutputPathError`` unless ``directory`` exists as a writable directory or can be made.
 
     ``given``: the path the user named, for the message, when ``directory`` is its parent."""
-    directory = Path(directory)
-    named = f"{option} {given if given is not None else directory}"
-    existing = _nearest_existing(directory)
-    if not existing.is_dir():
-        if existing == directory and given is None:
-            raise OutputPathError(f"{named} exists and is not a directory")
-        raise OutputPathError(f"{named}: {existing} is not a directory")
-    # A name the file system cannot hold would fail only after the directories above it were
-    # made (mkdir -p stops at the first it cannot create), leaving them behind.
     try:
-        longest = os.pathconf(existing, "PC_NAME_MAX")
-    except (OSError, ValueError):
-        longest = 255
-    missing = directory.relative_to(existing).parts if directory != existing else ()
-    for part in (*missing, *((given.name,) if given is not None else ())):
-        if len(os.fsencode(part)) > longest:
-            raise OutputPathError(
-                f"{named}: the name {part[:20]!r}… is longer than the {longest} bytes the file "
-                f"system allows"
-            )
-    try:
-        # Named as the dataset writer names its temporary entries (.tmp-<label>-<pid>-<random>),
-        # so that one left by a process killed in between is removed by the next writer there.
-        prefix = f"{TEMP_PREFIX}write-check-{os.getpid()}-"
-        os.rmdir(tempfile.mkdtemp(prefix=prefix, dir=existing))
-    except OSError as error:
-        reason = error.strerror or type(error).__name__
-        raise OutputPathError(f"{named}: cannot write in {existing}: {reason}") from None
+        output_paths.check_creatable_directory(
+            Path(directory), leaf=None if given is None else given.name
+        )
+    except output_paths.UnwritablePathError as error:
+        raise OutputPathError(
+            f"{option} {given if given is not None else directory}: {error}"
+        ) from None
 
 
 def check_output_file(path: Path, option: str) -> None:
@@ -101,7 +73,13 @@ def check_dataset_output(
                 "refusing to write into it"
             )
         return
-    info = DatasetInfo.read(info_path)  # the format version and the fields
+    info = DatasetInfo.read(info_path)  # a version it reads, and the fields
+    if info.format_version != FORMAT_VERSION:
+        raise DatasetError(
+            f"{option} {out}: cannot resume: the dataset has format version "
+            f"{info.format_version}, this run writes version {FORMAT_VERSION}; collect into a "
+            "new directory"
+        )
     if cameras is not None and tuple(cameras) != info.cameras:
         raise DatasetError(
             f"{option} {out}: cannot resume: the dataset was recorded with cameras "

@@ -34,8 +34,9 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from rvaf_core.atomic_files import temp_name, write_bytes_atomic
+from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.dataset import Dataset
+from rvaf_core.output_paths import UnwritablePathError, check_creatable_directory
 from rvaf_model.augmentation import augment
 from rvaf_model.checkpoint import (
     CONFIG_FILE,
@@ -133,21 +134,11 @@ def resolve_device(choice: str) -> str:
 
 def check_output_directory(out: Path) -> None:
     """``TrainingError`` unless ``out`` is, or can be made as, a directory this process can
-    write in: tried for real (a temporary directory made and removed at once), since
-    permission bits say nothing for root or on a read-only or virtual file system."""
-    out = Path(out)
-    existing = next((p for p in (out, *out.parents) if os.path.lexists(p)), Path("."))
-    if not existing.is_dir():
-        where = "exists and is not a directory" if existing == out else f"{existing} is a file"
-        raise TrainingError(f"--out {out}: {where}")
-    probe = existing / temp_name("write-check")
+    write in (``rvaf_core.output_paths``)."""
     try:
-        probe.mkdir()
-        probe.rmdir()
-    except OSError as err:
-        raise TrainingError(
-            f"--out {out}: cannot write in {existing}: {err.strerror or err}"
-        ) from None
+        check_creatable_directory(Path(out))
+    except UnwritablePathError as error:
+        raise TrainingError(f"--out {out}: {error}") from None
 
 
 def _device(choice: str, rank: int) -> torch.device:

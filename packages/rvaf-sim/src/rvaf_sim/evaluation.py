@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from rvaf_core.dataset_files import write_bytes_atomic
+from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.policy import Policy
 from rvaf_core.seeds import episode_seed
 from rvaf_sim.recording import StreamRecorder

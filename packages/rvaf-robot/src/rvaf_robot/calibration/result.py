@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.cameras import CameraParams
-from rvaf_core.dataset_files import write_bytes_atomic
 from rvaf_core.geometry import is_rotation
 from rvaf_robot.calibration.board import Checkerboard
 from rvaf_robot.calibration.errors import CalibrationError, CalibrationFileError
