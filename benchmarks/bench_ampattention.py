@@ -10,13 +10,17 @@ Compares, at the same width and head width and in one run:
 * ``standard``:  ``AmpAttention(variant="standard")``, plain attention through the same code;
 * ``nn.MHA``:    ``torch.nn.MultiheadAttention`` (batch first, bias-free).
 
-Time: the median of ``--reps`` forward+backward passes per layer, the layers interleaved so
-that the machine's noise falls on all of them alike. Memory: each layer runs once in a fresh
+Time: the median of ``--reps`` forward+backward passes per layer (the training step, with the
+CMRR loss), or for the ``-infer`` sizes forward passes under ``torch.no_grad`` at batch 1 (the
+policy at deploy time), the layers interleaved so that the machine's noise falls on all of them
+alike. Memory: each layer runs once in a fresh
 subprocess and the peak resident memory above the memory held before the pass is read from
 ``/proc/self/status`` (VmHWM after resetting it), with glibc's mmap threshold lowered so that
 freed tensors go back to the system. On CUDA it uses ``torch.cuda.max_memory_allocated``.
 
-Usage: ``uv run benchmarks/bench_ampattention.py [--sizes quickstart paper] [--device cpu]``.
+Usage: ``uv run benchmarks/bench_ampattention.py [--sizes quickstart-intra quickstart-inter
+quickstart-intra-infer quickstart-inter-infer paper] [--device cpu] [--reps 15] [--runs 3]``;
+``--runs`` repeats the whole measurement and prints each run's ratio and their spread.
 """
 
 from __future__ import annotations
@@ -47,11 +51,23 @@ class BenchSize:
     tokens: int  # sequence length (views × patches + text tokens)
     batch: int
     note: str
+    train: bool = True  # forward + backward; False: forward only, no autograd (inference)
 
 
 SIZES = {
-    # The rvaf-model quickstart preset's inter-view stage: 3 views of 8×8 patches + 16 text tokens.
-    "quickstart": BenchSize("quickstart", 128, 4, 3 * 64 + 16, 8, "3×64 + 16 tokens, width 128"),
+    # The rvaf-model quickstart preset (batch 8, width 128, 2 pairs): its intra-view blocks see
+    # each of the 3 views' 8×8 patches with the 16 text tokens, its inter-view blocks all views.
+    "quickstart-intra": BenchSize(
+        "quickstart-intra", 128, 4, 64 + 16, 8 * 3, "64 + 16 tokens × 3 views × batch 8"
+    ),
+    "quickstart-inter": BenchSize("quickstart-inter", 128, 4, 3 * 64, 8, "3×64 tokens, batch 8"),
+    # The same at batch 1, forward only: one prediction of the policy.
+    "quickstart-intra-infer": BenchSize(
+        "quickstart-intra-infer", 128, 4, 64 + 16, 3, "64 + 16 tokens × 3 views", train=False
+    ),
+    "quickstart-inter-infer": BenchSize(
+        "quickstart-inter-infer", 128, 4, 3 * 64, 1, "3×64 tokens", train=False
+    ),
     # The paper's size: width 512, 8 heads of 64, 3 views × 16×16 patches + 77 CLIP tokens.
     "paper": BenchSize("paper", 512, 8, 3 * 256 + 77, 2, "3×256 + 77 tokens, width 512"),
 }
@@ -88,21 +104,31 @@ def step(kind: str, layer: nn.Module, x: torch.Tensor) -> None:
     x.grad = None
 
 
+def infer(kind: str, layer: nn.Module, x: torch.Tensor) -> None:
+    """One forward pass without autograd, as the policy runs at deploy time."""
+    with torch.no_grad():
+        layer(x, x, x, need_weights=False) if kind == "nn.MHA" else layer(x)
+
+
 def time_layers(size: BenchSize, device: str, reps: int, dtype: torch.dtype) -> dict[str, float]:
     torch.manual_seed(0)
     layers = {kind: build_layer(kind, size, device).to(dtype) for kind in LAYERS}
+    if not size.train:
+        for layer in layers.values():
+            layer.eval()
     x = torch.randn(
-        size.batch, size.tokens, size.dim, device=device, dtype=dtype, requires_grad=True
+        size.batch, size.tokens, size.dim, device=device, dtype=dtype, requires_grad=size.train
     )
+    run = step if size.train else infer
     for kind, layer in layers.items():  # warm-up: kernel selection, allocator, thread pools
-        step(kind, layer, x)
+        run(kind, layer, x)
     samples: dict[str, list[float]] = {kind: [] for kind in LAYERS}
     for _ in range(reps):
         for kind, layer in layers.items():
             if device == "cuda":
                 torch.cuda.synchronize()
             start = time.perf_counter()
-            step(kind, layer, x)
+            run(kind, layer, x)
             if device == "cuda":
                 torch.cuda.synchronize()
             samples[kind].append(time.perf_counter() - start)
@@ -158,12 +184,11 @@ def peak_memory(kind: str, size: BenchSize, device: str, dtype_name: str) -> flo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--sizes", nargs="+", choices=sorted(SIZES), default=["quickstart", "paper"]
-    )
+    parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=list(SIZES))
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
     parser.add_argument("--reps", type=int, default=15)
+    parser.add_argument("--runs", type=int, default=1, help="repeat the timing, show the spread")
     parser.add_argument("--json", help="also write the results to this JSON file")
     parser.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -174,25 +199,38 @@ def main() -> None:
     dtype = getattr(torch, args.dtype)
     print(
         f"torch {torch.__version__}, device {args.device}, {args.dtype}, "
-        f"{torch.get_num_threads()} CPU threads, median of {args.reps} forward+backward passes"
+        f"{torch.get_num_threads()} CPU threads, median of {args.reps} passes per run, "
+        f"{args.runs} run(s)"
     )
     results = []
     for size_name in args.sizes:
         size = SIZES[size_name]
-        times = time_layers(size, args.device, args.reps, dtype)
-        memory = {kind: peak_memory(kind, size, args.device, args.dtype) for kind in LAYERS}
+        runs = [time_layers(size, args.device, args.reps, dtype) for _ in range(args.runs)]
+        times = {kind: statistics.median(run[kind] for run in runs) for kind in LAYERS}
+        memory = {}
+        if size.train:
+            memory = {kind: peak_memory(kind, size, args.device, args.dtype) for kind in LAYERS}
+        what = "fwd+bwd" if size.train else "forward, no grad"
         print(
             f"\n{size.name}: {size.note}, {size.standard_heads} standard heads of "
-            f"{size.dim // size.standard_heads}, batch {size.batch}"
+            f"{size.dim // size.standard_heads}, {what}"
         )
-        print("| layer | fwd+bwd ms | × standard | peak MiB | × standard |")
-        print("|---|---:|---:|---:|---:|")
+        print(f"| layer | {what} ms | × standard | runs' × standard | peak MiB | × standard |")
+        print("|---|---:|---:|---|---:|---:|")
         for kind in LAYERS:
-            print(
-                f"| {kind} | {times[kind]:.1f} | {times[kind] / times['standard']:.2f} | "
-                f"{memory[kind]:.1f} | {memory[kind] / memory['standard']:.2f} |"
+            ratios = ", ".join(f"{run[kind] / run['standard']:.2f}" for run in runs)
+            peak = (
+                f"{memory[kind]:.1f} | {memory[kind] / memory['standard']:.2f}"
+                if memory
+                else "– | –"
             )
-        results.append({"size": asdict(size), "time_ms": times, "peak_mib": memory})
+            print(
+                f"| {kind} | {times[kind]:.2f} | {times[kind] / times['standard']:.2f} | "
+                f"{ratios} | {peak} |"
+            )
+        results.append(
+            {"size": asdict(size), "time_ms": times, "runs_ms": runs, "peak_mib": memory}
+        )
     if args.json:
         with open(args.json, "w") as out:
             json.dump(

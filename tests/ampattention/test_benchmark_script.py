@@ -27,7 +27,16 @@ def _run(script: str, *args: str) -> str:
 def test_benchmark_prints_a_row_per_layer(tmp_path: Path) -> None:
     out_json = tmp_path / "bench.json"
     stdout = _run(
-        "bench_ampattention.py", "--sizes", "quickstart", "--reps", "1", "--json", str(out_json)
+        "bench_ampattention.py",
+        "--sizes",
+        "quickstart-inter",
+        "quickstart-inter-infer",
+        "--reps",
+        "1",
+        "--runs",
+        "2",
+        "--json",
+        str(out_json),
     )
     for layer in ("| amp |", "| amp_no_cmrr |", "| standard |", "| nn.MHA |"):
         assert layer in stdout

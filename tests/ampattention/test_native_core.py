@@ -88,23 +88,65 @@ def test_compiled_core_matches_the_eager_blocks(mask_name, n, m, is_causal) -> N
     compiled = _run("compiled", n, m, mask, is_causal, weights)
     names = ("heads", "term", "q", "k", "v", "lam", "weight")
     for name, a, b in zip(names, eager, compiled, strict=True):
-        torch.testing.assert_close(b, a, atol=1e-5, rtol=1e-5, msg=f"{name} differs")
+        # Within 1e-5 of the tensor's largest entry: λ's and the norm weight's gradients are
+        # sums over every row, whose float32 rounding depends on the order of the sum (and the
+        # core's exponential is within 20 ulp, not 1).
+        scale = max(1.0, a.abs().max().item())
+        torch.testing.assert_close(b, a, atol=1e-5 * scale, rtol=1e-5, msg=f"{name} differs")
+
+
+@needs_compiler
+@pytest.mark.parametrize("mask_name", ["none", "key_padding", "per_map", "shared"])
+@pytest.mark.parametrize(("n", "m", "is_causal"), [(37, 29, False), (64, 64, True)])
+@pytest.mark.parametrize("with_norm", [True, False])
+def test_inference_gives_the_training_forwards_heads(mask_name, n, m, is_causal, with_norm):
+    """Without autograd the core multiplies the value once by P2 − λ·P1; the heads are those of
+    the training forward, which multiplies it by both maps."""
+    mask = _masks(n, m)[mask_name]
+    q, k, v, lam, weight = _inputs(n, m)
+    norm = {"norm_weight": weight, "output_scale": 0.7} if with_norm else {}
+    trained, _ = differential_pairs_shared_softmax(
+        q, k, v, lam, mask=mask, is_causal=is_causal, core="compiled", **norm
+    )
+    with torch.no_grad():
+        inferred, term = differential_pairs_shared_softmax(
+            q, k, v, lam, mask=mask, is_causal=is_causal, core="compiled", **norm
+        )
+    assert term is None
+    torch.testing.assert_close(inferred, trained.detach(), atol=1e-5, rtol=1e-5)
+    eager, _ = differential_pairs_shared_softmax(
+        q, k, v, lam, mask=mask, is_causal=is_causal, core="eager", **norm
+    )
+    torch.testing.assert_close(inferred, eager.detach(), atol=1e-5, rtol=1e-5)
 
 
 def _core_outputs(n: int, m: int) -> list[torch.Tensor]:
-    """The core's forward and backward outputs on fixed pair-major inputs, with a mask."""
+    """The core's forward and backward outputs on fixed token-major inputs, with a mask, the
+    norm and the CMRR coefficients."""
     g = torch.Generator().manual_seed(3)
-    pairs, f = 5, 2 * E
-    q, k = torch.randn(pairs, 2, n, E, generator=g), torch.randn(pairs, 2, m, E, generator=g)
-    v, mask = torch.randn(pairs, m, f, generator=g), torch.randn(pairs, 1, 1, m, generator=g)
-    maps, neg_lse = torch.empty(pairs, 2, n, f), torch.empty(pairs, 2, n, 1)
+    b, h, f = 3, 2, 2 * E
+    pairs = b * h
+    q = torch.randn(b, n, 2 * h, E, generator=g)
+    k = torch.randn(b, m, 2 * h, E, generator=g)
+    v = torch.randn(b, m, h, f, generator=g)
+    mask = torch.randn(pairs, 1, 1, m, generator=g)
+    weight = 1.0 + 0.1 * torch.randn(f, generator=g)
+    maps, neg_lse = torch.empty(pairs, 2, n, f), torch.empty(pairs, 2, n)
+    heads = torch.empty(b, n, h, f)
+    norms = [torch.empty(pairs, n) for _ in range(3)]
     ops = native_core.core()
-    ops.forward(q, k, v, mask, True, 16, maps, neg_lse)
-    grad_maps = torch.randn(pairs, 2, n, f, generator=g)
-    neg_dot = -(grad_maps * maps).sum(dim=-1, keepdim=True)
+    ops.forward(
+        q, k, v, mask, True, 16, E**-0.5, 0.4, weight, 0.7, 1e-5, maps, neg_lse, heads, *norms
+    )  # fmt: skip
+    grad_heads = torch.randn(b, n, h, f, generator=g)
+    alpha, beta = torch.randn(pairs, n, generator=g), torch.randn(pairs, n, generator=g)
     grads = [torch.empty_like(q), torch.empty_like(k), torch.empty_like(v)]
-    ops.backward(q, k, v, mask, True, neg_lse, grad_maps, neg_dot, E**-0.5, 16, *grads)
-    return [maps, neg_lse, *grads]
+    grad_lam, grad_weight = torch.empty(pairs), torch.empty(pairs, f)
+    ops.backward(
+        q, k, v, mask, True, 16, E**-0.5, 0.4, weight, 0.7, maps, neg_lse, norms[2], grad_heads,
+        alpha, beta, *grads, grad_lam, grad_weight,
+    )  # fmt: skip
+    return [maps, neg_lse, heads, *norms, *grads, grad_lam, grad_weight]
 
 
 @needs_compiler
@@ -126,13 +168,18 @@ def test_the_core_does_not_depend_on_the_thread_count() -> None:
 @needs_compiler
 def test_bad_inputs_get_a_clear_error() -> None:
     ops = native_core.core()
-    q, k = torch.randn(1, 2, 4, 8, dtype=torch.float64), torch.randn(1, 2, 4, 8)
-    v = torch.randn(1, 4, 16)
-    maps, lse = torch.empty(1, 2, 4, 16), torch.empty(1, 2, 4, 1)
-    with pytest.raises(RuntimeError, match="float32 CPU tensors only"):
-        ops.forward(q, k, v, None, False, 16, maps, lse)
-    with pytest.raises(RuntimeError, match=r"expected q \(P, 2, n, e\)"):
-        ops.forward(q.float(), k, torch.randn(1, 5, 16), None, False, 16, maps, lse)
+    q, k = torch.randn(1, 4, 2, 8, dtype=torch.float64), torch.randn(1, 4, 2, 8)
+    v = torch.randn(1, 4, 1, 16)
+    outputs = [torch.empty(1, 2, 4, 16), torch.empty(1, 2, 4), torch.empty(1, 4, 1, 16)]
+    outputs += [torch.empty(1, 4) for _ in range(3)]
+    with pytest.raises(RuntimeError, match="q must be a float32 CPU tensor"):
+        ops.forward(q, k, v, None, False, 16, 1.0, 0.5, None, 1.0, 1e-5, *outputs)
+    with pytest.raises(RuntimeError, match=r"expected q \(b, n, 2h, e\)"):
+        ops.forward(q.float(), k, torch.randn(1, 5, 1, 16), None, False, 16, 1.0, 0.5, None,
+                    1.0, 1e-5, *outputs)  # fmt: skip
+    with pytest.raises(RuntimeError, match=r"maps must have shape \[1, 2, 4, 16\]"):
+        ops.forward(q.float(), k, v, None, False, 16, 1.0, 0.5, None, 1.0, 1e-5,
+                    torch.empty(1, 2, 4, 8), *outputs[1:])  # fmt: skip
     q, k, v, lam, _ = _inputs(4, 4)
     with pytest.raises(ValueError, match="float32 on the CPU"):
         differential_pairs_shared_softmax(q.double(), k.double(), v.double(), lam, core="compiled")

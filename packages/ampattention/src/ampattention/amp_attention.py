@@ -142,12 +142,23 @@ class AmpAttention(CmrrRecorder, nn.Module):
         return 2 * self.heads
 
     def current_lambda(self) -> torch.Tensor:
-        """λ of this layer as a 0-dim tensor of float32 at least.(differential variants only)."""
+        """λ of this layer as a 0-dim tensor of float32 at least (differential variants only).
+
+        Without autograd (inference) the value is cached until one of the four λ vectors
+        changes (an optimiser step or a load bumps their version counters): computing it is
+        six small calls, a tenth of the layer's time at batch 1.
+        """
         if self.variant == "standard":
             raise AttributeError("variant='standard' has no λ")
-        return differential_lambda(
-            self.lambda_q1, self.lambda_k1, self.lambda_q2, self.lambda_k2, self.lambda_init
-        )
+        vectors = (self.lambda_q1, self.lambda_k1, self.lambda_q2, self.lambda_k2)
+        if torch.is_grad_enabled() and any(v.requires_grad for v in vectors):
+            return differential_lambda(*vectors, self.lambda_init)
+        key = (*(v._version for v in vectors), *(v.data_ptr() for v in vectors), self.lambda_init)
+        cached = self.__dict__.get("_lambda_cache")
+        if cached is None or cached[0] != key:
+            cached = (key, differential_lambda(*vectors, self.lambda_init).detach())
+            self.__dict__["_lambda_cache"] = cached
+        return cached[1]
 
     def extra_repr(self) -> str:
         return (

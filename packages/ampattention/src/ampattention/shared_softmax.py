@@ -131,6 +131,23 @@ def _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks: Blocks, is_causal:
         del scores, weights, products
 
 
+def _heads_of_pairs(outputs, lam: float, settings, scaled_weight, dn_p, cn_p, rms_p):
+    """Pairs' head outputs from their maps' outputs (p', 2, n, f): D = A2 − λ·A1, or
+    RMSNorm(D)·w·scale (its 1/rms into rms_p (p', n, 1)); with CMRR the norms ‖D‖ and
+    ‖(A1 + A2)/2‖ into dn_p, cn_p (p', n). Returns (p', n, f)."""
+    a2, a1 = outputs.unbind(dim=1)  # (p', n, f)
+    differential = torch.sub(a2, a1, alpha=lam)  # D
+    if settings.with_cmrr:
+        torch.linalg.vector_norm(differential, dim=-1, out=dn_p)
+        torch.linalg.vector_norm(a1 + a2, dim=-1, out=cn_p).mul_(0.5)
+    if scaled_weight is None:
+        return differential
+    # The head's RMSNorm: D / rms(D) · w, times the output scale.
+    mean_square = differential.square().mean(dim=-1, keepdim=True)
+    torch.rsqrt(mean_square.add_(settings.norm_eps), out=rms_p)
+    return differential.mul_(rms_p).mul_(scaled_weight)
+
+
 def _map_output_gradients(
     outputs, grad_out, rms_p, alpha_p, beta_p, lam: float, scaled_weight, grad_weight
 ):
@@ -211,195 +228,301 @@ def _eager_input_gradients(
 
 class _SharedSoftmaxPairs(torch.autograd.Function):
     """Inputs are token-major, as projections make them: q (b, n, h, 2, e), k (b, m, h, 2, e),
-    v (b, m, h, f). Inside, they are copied once to pair-major layout, q (P, 2, n, e) pre-scaled
-    by 1/√e, k (P, 2, m, e), v (P, m, f), so that every block is a view."""
+    v (b, m, h, f). The compiled core reads and writes them in that layout; the eager blocks
+    copy them once to pair-major layout, q (P, 2, n, e) pre-scaled by 1/√e, k (P, 2, m, e),
+    v (P, m, f), so that every block is a view."""
 
     @staticmethod
     def forward(ctx, q, k, v, lam, norm_weight, mask, query_weights, settings):
         # Under autocast the products would drop to bf16/fp16; the kernel is float32 inside.
         with torch.autocast(q.device.type, enabled=False):
-            return _SharedSoftmaxPairs._forward(
-                ctx, q, k, v, lam, norm_weight, mask, query_weights, settings
-            )
-
-    @staticmethod
-    def _forward(ctx, q, k, v, lam, norm_weight, mask, query_weights, settings: _Settings):
-        precision = at_least_float32(q.dtype)
-        b, n, h, _, e = q.shape
-        m, f = v.shape[1], v.shape[3]
-        pairs = b * h
-        q = pairs_first(q.to(precision), e**-0.5)  # (P, 2, n, e), scaled
-        k = pairs_first(k.to(precision))  # (P, 2, m, e)
-        v = v.to(precision).transpose(1, 2).reshape(pairs, m, f)  # (P, m, f), a copy
-        mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
-        if settings.native_rows is not None and mask is not None and mask.stride(-1) != 1:
-            mask = mask.contiguous()  # the compiled core reads the keys' axis densely
-        lam, blocks = settings.lam, settings.blocks
-        scaled_weight = None
-        if settings.with_norm:
-            scaled_weight = norm_weight.detach().to(precision) * settings.output_scale
-
-        per_map = torch.empty(pairs, 2, n, f, dtype=precision, device=q.device)  # A2, A1
-        neg_log_sum_exp = torch.empty(pairs, 2, n, 1, dtype=precision, device=q.device)
-        heads = torch.empty(b, n, h, f, dtype=precision, device=q.device)
-        token_major = TokenMajorPairs(h)
-        diff_norm = torch.empty(pairs, n, dtype=precision, device=q.device)
-        cm_norm = torch.empty_like(diff_norm)
-        inv_rms = torch.empty(pairs, n, 1, dtype=precision, device=q.device)
-        pair_blocks = zip(
-            *(
-                blocks.pair_splits(x)
-                for x in (q, k, v, per_map, neg_log_sum_exp, diff_norm, cm_norm, inv_rms)
-            ),
-            blocks.pair_splits(mask) if mask is not None else [None] * pairs,
-            blocks.pair_ranges(pairs),
-            strict=False,
-        )
-        if settings.native_rows is not None:  # every pair's maps in one call of the core
-            native_core.core().forward(
-                q, k, v, mask, settings.is_causal, settings.native_rows, per_map, neg_log_sum_exp
-            )
-        for q_p, k_p, v_p, out_p, nlse_p, dn_p, cn_p, rms_p, mask_p, (p0, p1) in pair_blocks:
-            if settings.native_rows is None:
-                _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks, settings.is_causal)
-            a2, a1 = out_p.unbind(dim=1)  # (p', n, f)
-            differential = torch.sub(a2, a1, alpha=lam)  # D
-            if settings.with_cmrr:
-                torch.linalg.vector_norm(differential, dim=-1, out=dn_p)
-                torch.linalg.vector_norm(a1 + a2, dim=-1, out=cn_p).mul_(0.5)
-            heads_p = token_major.view(heads, p0, p1)  # (p', n, f), or None across batches
-            if scaled_weight is None:
-                heads_block = differential
-            else:  # the head's RMSNorm: D / rms(D) · w, times the output scale
-                mean_square = differential.square().mean(dim=-1, keepdim=True)
-                torch.rsqrt(mean_square.add_(settings.norm_eps), out=rms_p)
-                heads_block = differential.mul_(rms_p).mul_(scaled_weight)
-            if heads_p is not None:
-                heads_p.copy_(heads_block)
-            else:
-                token_major.write(heads, p0, p1, heads_block)
-
-        if settings.with_cmrr:
-            term = cmrr_hinge_from_norms(
-                diff_norm.view(b, h, n), cm_norm.view(b, h, n), query_weights
-            )
-        else:
-            term = torch.zeros((), dtype=precision, device=q.device)
-            ctx.mark_non_differentiable(term)
-        ctx.save_for_backward(
-            q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms
-        )
-        ctx.query_weights, ctx.settings = query_weights, settings
-        return heads.to(settings.out_dtype), term
+            if settings.native_rows is not None:
+                return _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings)
+            return _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings)
 
     @staticmethod
     def backward(ctx, grad_heads, grad_term):
-        q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms = (
-            ctx.saved_tensors
-        )
-        settings: _Settings = ctx.settings
-        lam, blocks = settings.lam, settings.blocks
-        precision = q.dtype
-        pairs, _, n, e = q.shape
-        m, f = v.shape[1], v.shape[2]
-        b = settings.batch
-        h = pairs // b
-        grad_heads = grad_heads.to(precision)  # (b, n, h, f)
-        token_major = TokenMajorPairs(h)
-        alpha = beta = None
-        if settings.with_cmrr and grad_term is not None:
-            alpha, beta = _cmrr_row_coefficients(
-                grad_term.to(precision),
-                diff_norm.view(b, h, n),
-                cm_norm.view(b, h, n),
-                ctx.query_weights,
-            )
-            alpha, beta = alpha.view(pairs, n, 1), beta.view(pairs, n, 1)
-        scaled_weight = grad_weight = None
-        if settings.with_norm:
-            scaled_weight = norm_weight.detach().to(precision) * settings.output_scale
-            grad_weight = torch.zeros(f, dtype=precision, device=q.device)
+        if ctx.settings.native_rows is not None:
+            return _compiled_backward(ctx, grad_heads, grad_term)
+        return _eager_backward(ctx, grad_heads, grad_term)
 
-        # Gradients in the inputs' token-major layout, written block by block.
-        grad_q = torch.empty(b, n, h, 2, e, dtype=precision, device=q.device)
-        grad_k = torch.empty(b, m, h, 2, e, dtype=precision, device=q.device)
-        grad_v = torch.empty(b, m, h, f, dtype=precision, device=q.device)
-        grad_lam = torch.zeros((), dtype=precision, device=q.device)
-        if settings.native_rows is not None:
-            # The core's threads take whole pairs: as many pairs at a time as there are threads
-            # bounds the map-output gradients' memory; within one batch element, the gradients'
-            # token-major views need no copies.
-            blocks = Blocks(pairs=_native_pair_group(h), rows=n)
-        per_pair = [blocks.pair_splits(x) for x in (q, k, v, per_map, neg_log_sum_exp, inv_rms)]
-        per_pair += [
-            blocks.pair_splits(x) if x is not None else [None] * pairs for x in (alpha, beta, mask)
-        ]
-        per_pair.append(blocks.pair_ranges(pairs))
-        for q_p, k_p, v_p, outputs, nlse_p, rms_p, alpha_p, beta_p, mask_p, (p0, p1) in zip(
-            *per_pair, strict=False
-        ):
-            grad_out = token_major.read(grad_heads, p0, p1)  # (p', n, f)
-            grad_outputs, neg_row_dot, lam_part = _map_output_gradients(
-                outputs, grad_out, rms_p, alpha_p, beta_p, lam, scaled_weight, grad_weight
-            )
-            grad_lam += lam_part
-            del grad_out
-            if settings.native_rows is not None:  # within one batch element: views, no copies
-                native_core.core().backward(
-                    q_p,
-                    k_p,
-                    v_p,
-                    mask_p,
-                    settings.is_causal,
-                    nlse_p,
-                    grad_outputs,
-                    neg_row_dot,
-                    e**-0.5,
-                    settings.native_rows,
-                    token_major.view(grad_q, p0, p1),
-                    token_major.view(grad_k, p0, p1),
-                    token_major.view(grad_v, p0, p1),
-                )
-                continue
-            gq_p = token_major.view(grad_q, p0, p1)  # (p', 2, n, e), or None across batches
-            if gq_p is None:
-                gq_p = torch.empty_like(q_p)
-            gk_p = torch.zeros_like(k_p)  # (p', 2, m, e)
-            gv_p = torch.zeros_like(v_p)  # (p', m, f)
-            _eager_input_gradients(
-                q_p,
-                k_p,
-                v_p,
-                nlse_p,
-                grad_outputs,
-                neg_row_dot,
-                mask_p,
-                gq_p,
-                gk_p,
-                gv_p,
-                blocks,
-                settings.is_causal,
-            )
-            for target, block in ((grad_q, gq_p), (grad_k, gk_p), (grad_v, gv_p)):
-                view = token_major.view(target, p0, p1)
-                if view is None:
-                    token_major.write(target, p0, p1, block)
-                elif view.data_ptr() != block.data_ptr():
-                    view.copy_(block)
-        if grad_weight is not None:
-            grad_weight = (grad_weight * settings.output_scale).to(norm_weight.dtype)
 
-        out_dtype = settings.out_dtype
-        return (
-            grad_q.to(out_dtype),
-            grad_k.to(out_dtype),
-            grad_v.to(out_dtype),
-            grad_lam,
-            grad_weight,
-            None,
-            None,
-            None,
+def _scaled_norm_weight(norm_weight, settings: _Settings, precision) -> torch.Tensor | None:
+    """The head norm's weight times the output scale, detached, or None without the norm."""
+    if not settings.with_norm:
+        return None
+    return norm_weight.detach().to(precision) * settings.output_scale
+
+
+def _core_norm_weight(norm_weight, settings: _Settings) -> torch.Tensor | None:
+    """The head norm's weight as the compiled core takes it (it applies the output scale)."""
+    if not settings.with_norm:
+        return None
+    weight = norm_weight.detach()
+    return weight if weight.dtype == torch.float32 else weight.float()
+
+
+def _cmrr_term(diff_norm, cm_norm, query_weights, settings: _Settings, ctx, b, h, n):
+    if settings.with_cmrr:
+        return cmrr_hinge_from_norms(diff_norm.view(b, h, n), cm_norm.view(b, h, n), query_weights)
+    term = torch.zeros((), dtype=diff_norm.dtype, device=diff_norm.device)
+    ctx.mark_non_differentiable(term)
+    return term
+
+
+def _cmrr_coefficients(ctx, grad_term, diff_norm, cm_norm, b, h, n):
+    """The CMRR term's row coefficients α, β (b·h, n, 1), or (None, None) without it."""
+    settings: _Settings = ctx.settings
+    if not settings.with_cmrr or grad_term is None:
+        return None, None
+    alpha, beta = _cmrr_row_coefficients(
+        grad_term.to(diff_norm.dtype),
+        diff_norm.view(b, h, n),
+        cm_norm.view(b, h, n),
+        ctx.query_weights,
+    )
+    return alpha.view(b * h, n, 1), beta.view(b * h, n, 1)
+
+
+def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Settings):
+    """Every pair in one call of the compiled core, on the token-major inputs themselves."""
+    precision = torch.float32
+    b, n, h, _, e = q.shape
+    f = v.shape[3]
+    pairs = b * h
+    q, k, v = (x.to(precision) for x in (q, k, v))
+    q_maps, k_maps = q.flatten(2, 3), k.flatten(2, 3)  # (b, n|m, 2h, e) views
+    mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
+    if mask is not None and mask.stride(-1) != 1:
+        mask = mask.contiguous()  # the core reads the keys' axis densely
+    new = {"dtype": precision, "device": q.device}
+    per_map = torch.empty(pairs, 2, n, f, **new)  # A2, A1
+    neg_log_sum_exp = torch.empty(pairs, 2, n, **new)
+    heads = torch.empty(b, n, h, f, **new)
+    diff_norm, cm_norm, inv_rms = (torch.empty(pairs, n, **new) for _ in range(3))
+    native_core.core().forward(
+        q_maps,
+        k_maps,
+        v,
+        mask,
+        settings.is_causal,
+        settings.native_rows,
+        e**-0.5,
+        settings.lam,
+        _core_norm_weight(norm_weight, settings),
+        settings.output_scale,
+        settings.norm_eps,
+        per_map,
+        neg_log_sum_exp,
+        heads,
+        diff_norm,
+        cm_norm,
+        inv_rms,
+    )
+    term = _cmrr_term(diff_norm, cm_norm, query_weights, settings, ctx, b, h, n)
+    ctx.save_for_backward(
+        q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms
+    )
+    ctx.query_weights, ctx.settings = query_weights, settings
+    return heads.to(settings.out_dtype), term
+
+
+def _compiled_inference(q, k, v, norm_weight, mask, settings: _Settings) -> torch.Tensor:
+    """Forward only, no autograd: the core's inference op, which multiplies each pair's value
+    once by the combined map P2 − λ·P1 (the same heads as the training forward)."""
+    precision = torch.float32
+    b, n, _, e = q.shape
+    h, f = v.shape[2], v.shape[3]
+    q, k, v = (x if x.dtype == precision else x.to(precision) for x in (q, k, v))
+    mask = mask_per_pair(mask, b, h, precision)
+    if mask is not None and mask.stride(-1) != 1:
+        mask = mask.contiguous()
+    heads = torch.empty(b, n, h, f, dtype=precision, device=q.device)
+    native_core.core().forward_inference(
+        q,
+        k,
+        v,
+        mask,
+        settings.is_causal,
+        settings.native_rows,
+        e**-0.5,
+        settings.lam,
+        _core_norm_weight(norm_weight, settings),
+        settings.output_scale,
+        settings.norm_eps,
+        heads,
+    )
+    return heads.to(settings.out_dtype)
+
+
+def _compiled_backward(ctx, grad_heads, grad_term):
+    q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms = (
+        ctx.saved_tensors
+    )
+    settings: _Settings = ctx.settings
+    precision = q.dtype
+    b, n, h, _, e = q.shape
+    pairs = b * h
+    alpha, beta = _cmrr_coefficients(ctx, grad_term, diff_norm, cm_norm, b, h, n)
+    grad_q, grad_k, grad_v = (torch.empty_like(x) for x in (q, k, v))
+    grad_lam = torch.empty(pairs, dtype=precision, device=q.device)  # per pair: summed below
+    grad_weight = torch.empty(pairs, v.shape[3], dtype=precision, device=q.device)
+    native_core.core().backward(
+        q.flatten(2, 3),
+        k.flatten(2, 3),
+        v,
+        mask,
+        settings.is_causal,
+        settings.native_rows,
+        e**-0.5,
+        settings.lam,
+        _core_norm_weight(norm_weight, settings),
+        settings.output_scale,
+        per_map,
+        neg_log_sum_exp,
+        inv_rms,
+        grad_heads.to(precision),
+        None if alpha is None else alpha.view(pairs, n),
+        None if beta is None else beta.view(pairs, n),
+        grad_q.flatten(2, 3),
+        grad_k.flatten(2, 3),
+        grad_v,
+        grad_lam,
+        grad_weight,
+    )
+    grad_weight = grad_weight.sum(dim=0) if settings.with_norm else None
+    return _backward_result(
+        grad_q, grad_k, grad_v, grad_lam.sum(), grad_weight, settings, norm_weight
+    )
+
+
+def _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Settings):
+    """Block by block of pairs and query rows, in PyTorch calls (``shared_softmax_blocks``)."""
+    precision = at_least_float32(q.dtype)
+    b, n, h, _, e = q.shape
+    m, f = v.shape[1], v.shape[3]
+    pairs = b * h
+    q = pairs_first(q.to(precision), e**-0.5)  # (P, 2, n, e), scaled
+    k = pairs_first(k.to(precision))  # (P, 2, m, e)
+    v = v.to(precision).transpose(1, 2).reshape(pairs, m, f)  # (P, m, f), a copy
+    mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
+    lam, blocks = settings.lam, settings.blocks
+    scaled_weight = _scaled_norm_weight(norm_weight, settings, precision)
+    new = {"dtype": precision, "device": q.device}
+    per_map = torch.empty(pairs, 2, n, f, **new)  # A2, A1
+    neg_log_sum_exp = torch.empty(pairs, 2, n, 1, **new)
+    heads = torch.empty(b, n, h, f, **new)
+    token_major = TokenMajorPairs(h)
+    diff_norm = torch.empty(pairs, n, **new)
+    cm_norm = torch.empty_like(diff_norm)
+    inv_rms = torch.empty(pairs, n, 1, **new)
+    pair_blocks = zip(
+        *(
+            blocks.pair_splits(x)
+            for x in (q, k, v, per_map, neg_log_sum_exp, diff_norm, cm_norm, inv_rms)
+        ),
+        blocks.pair_splits(mask) if mask is not None else [None] * pairs,
+        blocks.pair_ranges(pairs),
+        strict=False,
+    )
+    for q_p, k_p, v_p, out_p, nlse_p, dn_p, cn_p, rms_p, mask_p, (p0, p1) in pair_blocks:
+        _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks, settings.is_causal)
+        heads_block = _heads_of_pairs(out_p, lam, settings, scaled_weight, dn_p, cn_p, rms_p)
+        heads_p = token_major.view(heads, p0, p1)  # (p', n, f), or None across batches
+        if heads_p is not None:
+            heads_p.copy_(heads_block)
+        else:
+            token_major.write(heads, p0, p1, heads_block)
+    term = _cmrr_term(diff_norm, cm_norm, query_weights, settings, ctx, b, h, n)
+    ctx.save_for_backward(
+        q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms
+    )
+    ctx.query_weights, ctx.settings = query_weights, settings
+    return heads.to(settings.out_dtype), term
+
+
+def _eager_backward(ctx, grad_heads, grad_term):
+    q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms = (
+        ctx.saved_tensors
+    )
+    settings: _Settings = ctx.settings
+    lam, blocks = settings.lam, settings.blocks
+    precision = q.dtype
+    pairs, _, n, e = q.shape
+    m, f = v.shape[1], v.shape[2]
+    b = settings.batch
+    h = pairs // b
+    grad_heads = grad_heads.to(precision)  # (b, n, h, f)
+    token_major = TokenMajorPairs(h)
+    alpha, beta = _cmrr_coefficients(ctx, grad_term, diff_norm, cm_norm, b, h, n)
+    scaled_weight = _scaled_norm_weight(norm_weight, settings, precision)
+    grad_weight = None
+    if settings.with_norm:
+        grad_weight = torch.zeros(f, dtype=precision, device=q.device)
+
+    # Gradients in the inputs' token-major layout, written block by block.
+    new = {"dtype": precision, "device": q.device}
+    grad_q = torch.empty(b, n, h, 2, e, **new)
+    grad_k = torch.empty(b, m, h, 2, e, **new)
+    grad_v = torch.empty(b, m, h, f, **new)
+    grad_lam = torch.zeros((), **new)
+    per_pair = [blocks.pair_splits(x) for x in (q, k, v, per_map, neg_log_sum_exp, inv_rms)]
+    per_pair += [
+        blocks.pair_splits(x) if x is not None else [None] * pairs for x in (alpha, beta, mask)
+    ]
+    per_pair.append(blocks.pair_ranges(pairs))
+    for q_p, k_p, v_p, outputs, nlse_p, rms_p, alpha_p, beta_p, mask_p, (p0, p1) in zip(
+        *per_pair, strict=False
+    ):
+        grad_out = token_major.read(grad_heads, p0, p1)  # (p', n, f)
+        grad_outputs, neg_row_dot, lam_part = _map_output_gradients(
+            outputs, grad_out, rms_p, alpha_p, beta_p, lam, scaled_weight, grad_weight
         )
+        grad_lam += lam_part
+        del grad_out
+        gq_p = token_major.view(grad_q, p0, p1)  # (p', 2, n, e), or None across batches
+        if gq_p is None:
+            gq_p = torch.empty_like(q_p)
+        gk_p = torch.zeros_like(k_p)  # (p', 2, m, e)
+        gv_p = torch.zeros_like(v_p)  # (p', m, f)
+        _eager_input_gradients(
+            q_p,
+            k_p,
+            v_p,
+            nlse_p,
+            grad_outputs,
+            neg_row_dot,
+            mask_p,
+            gq_p,
+            gk_p,
+            gv_p,
+            blocks,
+            settings.is_causal,
+        )
+        for target, block in ((grad_q, gq_p), (grad_k, gk_p), (grad_v, gv_p)):
+            view = token_major.view(target, p0, p1)
+            if view is None:
+                token_major.write(target, p0, p1, block)
+            elif view.data_ptr() != block.data_ptr():
+                view.copy_(block)
+    return _backward_result(grad_q, grad_k, grad_v, grad_lam, grad_weight, settings, norm_weight)
+
+
+def _backward_result(grad_q, grad_k, grad_v, grad_lam, grad_weight, settings, norm_weight):
+    """``_SharedSoftmaxPairs.backward``'s return value: one gradient per forward input."""
+    if grad_weight is not None:
+        grad_weight = (grad_weight * settings.output_scale).to(norm_weight.dtype)
+    out_dtype = settings.out_dtype
+    return (
+        grad_q.to(out_dtype),
+        grad_k.to(out_dtype),
+        grad_v.to(out_dtype),
+        grad_lam,
+        grad_weight,
+        None,
+        None,
+        None,
+    )
 
 
 CoreChoice = Literal["auto", "compiled", "eager"]
@@ -423,15 +546,6 @@ def _native_rows(core: CoreChoice, q: torch.Tensor, queries: int, keys: int) -> 
             raise RuntimeError(f"the compiled core is unavailable: {native_core.status().reason}")
         return None
     return min(queries, max(16, NATIVE_TILE_ELEMENTS // max(keys, 1)))
-
-
-def _native_pair_group(pairs_per_batch: int) -> int:
-    """Pairs per call of the compiled backward: the threads' count where it divides the pairs
-    of a batch element (so no group crosses one), else all of them."""
-    threads = max(1, torch.get_num_threads())
-    if pairs_per_batch > threads and pairs_per_batch % threads == 0:
-        return threads
-    return pairs_per_batch
 
 
 # torch.compile runs this eagerly (a graph break): its blocks are a Python loop of calls to
@@ -487,6 +601,13 @@ def differential_pairs_shared_softmax(
         output_scale=output_scale,
     )
     weight = norm_weight if norm_weight is not None else torch.ones(0, device=q.device)
+    inputs = (q, k, v, lam, weight)
+    if (
+        settings.native_rows is not None
+        and not cmrr
+        and not (torch.is_grad_enabled() and any(x.requires_grad for x in inputs))
+    ):
+        return _compiled_inference(q, k, v, weight, mask, settings), None
     heads, term = _SharedSoftmaxPairs.apply(
         q.unflatten(2, (h, 2)),
         k.unflatten(2, (h, 2)),
