@@ -26,6 +26,7 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ampattention.attend import (
@@ -236,12 +237,17 @@ class AmpAttention(CmrrRecorder, nn.Module):
         dropout_p = self.dropout if self.training else 0.0
         use_reference = self.implementation == "reference" or need_weights
 
-        q = self.q_proj(query).view(b, n, g, e)  # token-major (b, n, g, e)
-        k = self.k_proj(key).view(b, m, g, e)  # (b, m, g, e)
+        if self_attention and query is key and key is value:
+            projected = self._project_all(query)  # (b, n, 3d): q, k, v side by side
+            q_flat, k_flat, v_flat = projected.split(self.dim, dim=-1)
+        else:
+            q_flat, k_flat, v_flat = self.q_proj(query), self.k_proj(key), self.v_proj(value)
+        q = q_flat.view(b, n, g, e)  # token-major (b, n, g, e)
+        k = k_flat.view(b, m, g, e)  # (b, m, g, e)
 
         if self.variant == "standard":
             q, k = q.transpose(1, 2), k.transpose(1, 2)  # (b, g, n|m, e)
-            v = self.v_proj(value).view(b, m, g, e).transpose(1, 2)  # (b, g, m, e)
+            v = v_flat.view(b, m, g, e).transpose(1, 2)  # (b, g, m, e)
             weights = None
             if use_reference:
                 heads_out, weights = standard_attention_reference(
@@ -255,7 +261,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
             self.last_cmrr = None
             return self.out_proj(merged), weights
 
-        v = self.v_proj(value).view(b, m, self.heads, 2 * e)  # (b, m, h, 2e)
+        v = v_flat.view(b, m, self.heads, 2 * e)  # (b, m, h, 2e)
         lam = self.current_lambda()
         record_cmrr = self.variant == "amp" and torch.is_grad_enabled()
         probs = None
@@ -311,6 +317,16 @@ class AmpAttention(CmrrRecorder, nn.Module):
         if need_weights and probs is not None:
             weights = probs[:, :, 0] - lam.to(probs.dtype) * probs[:, :, 1]  # (b, h, n, m)
         return self.out_proj(merged), weights
+
+    def _project_all(self, x: torch.Tensor) -> torch.Tensor:
+        """q, k and v of self-attention in one product with the three projections' weights side
+        by side: the same function as three ``Linear`` calls (and the same parameters), one
+        matrix product instead of three in each direction."""
+        weight = torch.cat([self.q_proj.weight, self.k_proj.weight, self.v_proj.weight])
+        bias = None
+        if self.q_proj.bias is not None:
+            bias = torch.cat([self.q_proj.bias, self.k_proj.bias, self.v_proj.bias])
+        return F.linear(x, weight, bias)
 
     def _shared_softmax_applies(self, query: torch.Tensor, dropout_p: float) -> bool:
         """Whether the fast path is the shared-softmax kernel (``shared_softmax.py``): asked

@@ -2,6 +2,10 @@
 translation of up to ±12.5% of the bounds per axis and a random yaw of up to ±45° about the
 cube's vertical axis through its centre. A perturbation that would push the target out of the
 cube is redrawn (up to 10 times, then the sample is kept as it is).
+
+Points the perturbation moves out of the cube are not drawn: they stay in the sample's arrays
+with ``Sample.inside`` False (the renderer skips them, exactly as if they were gone), since
+copying the others out was most of the augmentation's time.
 """
 
 from __future__ import annotations
@@ -29,13 +33,17 @@ def augment(
             break
     else:
         return sample
-    points = (sample.points @ rotation.T.astype(np.float32)) + shift.astype(np.float32)
-    inside = np.all(np.abs(points) <= 1.0, axis=-1)
+    points = sample.points @ rotation.T.astype(np.float32)  # (n, 3) float32
+    points += shift.astype(np.float32)
+    magnitude = np.abs(points)
+    inside = (magnitude[:, 0] <= 1.0) & (magnitude[:, 1] <= 1.0) & (magnitude[:, 2] <= 1.0)
+    if sample.inside is not None:
+        inside &= sample.inside
     quaternion = matrix_to_quat(rotation @ quat_to_matrix(sample.target_quaternion))
     return dataclasses.replace(
         sample,
-        points=points[inside].astype(np.float32),
-        colours=sample.colours[inside],
+        points=points,
+        inside=None if inside.all() else inside,
         target_position=target.astype(np.float32),
         target_quaternion=quaternion,
     )

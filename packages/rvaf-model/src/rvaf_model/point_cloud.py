@@ -94,9 +94,13 @@ def _as_cpu_float(array: np.ndarray | torch.Tensor) -> torch.Tensor:
 
 def pad_point_clouds(
     clouds: Sequence[tuple[np.ndarray | torch.Tensor, np.ndarray | torch.Tensor]],
+    keep: Sequence[np.ndarray | None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Batch clouds of different sizes: ``points`` (B, N_max, 3), ``colours`` (B, N_max, 3)
     float32 and ``valid`` (B, N_max) bool, False on the padding (zeros).
+
+    ``keep``: per cloud, None or an (n,) bool mask of the points to draw (False: left in place
+    but never drawn, as the augmentation marks points it moved out of the cube).
 
     The tensors are on the CPU; move them with ``.to(device)``. An empty cloud is allowed
     (its row is all padding); N_max is 0 when every cloud is empty.
@@ -120,7 +124,8 @@ def pad_point_clouds(
     for i, (p, c) in enumerate(tensors):
         points[i, : p.shape[0]] = p
         colours[i, : p.shape[0]] = c
-        valid[i, : p.shape[0]] = True
+        mask = None if keep is None else keep[i]
+        valid[i, : p.shape[0]] = True if mask is None else torch.as_tensor(mask, dtype=torch.bool)
     return points, colours, valid
 
 

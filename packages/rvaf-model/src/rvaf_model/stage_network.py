@@ -14,12 +14,14 @@ t text tokens, d width.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
 from rvaf_model.blocks import BlockStack
 from rvaf_model.config import RVAFConfig
 from rvaf_model.multires_upsampling import MultiResolutionUpsampleHead
+from rvaf_model.reference_paths import use_reference
 from rvaf_model.sam2_encoder import Sam2Features
 from rvaf_model.upsampling import ConvexUpsampleHead
 from rvaf_model.visual_fusion import VisualTokenFusion
@@ -27,6 +29,28 @@ from rvaf_model.visual_fusion import VisualTokenFusion
 RENDER_CHANNELS = 10  # RGB 3, xyz 3, depth 1, pixel location 3 (RVT-2)
 GEOMETRY = slice(3, 10)  # RVAF++: the channels after RGB, which SAM2 does not see
 PROPRIO_DIM = 2  # gripper opening (normalised), episode step (normalised)
+
+
+class PatchConv2d(nn.Conv2d):
+    """A convolution whose stride is its kernel (non-overlapping patches), run as one matrix
+    product over the flattened patches: the same function as ``nn.Conv2d``, with its
+    parameters (so its state dict is a convolution's), at a third of its time on a CPU."""
+
+    def __init__(self, in_channels: int, out_channels: int, patch: int) -> None:
+        super().__init__(in_channels, out_channels, patch, stride=patch)
+        self.patch = patch
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if use_reference():
+            return self.reference(x)
+        p = self.patch
+        patches = rearrange(x, "b c (h p1) (w p2) -> b h w (c p1 p2)", p1=p, p2=p)
+        out = F.linear(patches, self.weight.flatten(1), self.bias)  # (b, h, w, d)
+        return out.permute(0, 3, 1, 2)  # (b, d, h, w), channel-last in memory
+
+    def reference(self, x: torch.Tensor) -> torch.Tensor:
+        """The convolution itself (for tests)."""
+        return super().forward(x)
 
 
 class StageNetwork(nn.Module):
@@ -43,8 +67,9 @@ class StageNetwork(nn.Module):
         channels = GEOMETRY.stop - GEOMETRY.start if plus else RENDER_CHANNELS
         # RVT-2 runs a 1×1 convolution at full resolution before patchifying; patchifying the
         # 10 rendered channels directly is several times cheaper on a CPU and loses little.
+        # (A recipe choice of this project, judged in issue 19; not a speed-up of one function.)
         self.patchify = nn.Sequential(
-            nn.Conv2d(channels, d, config.patch_size, stride=config.patch_size),
+            PatchConv2d(channels, d, config.patch_size),
             nn.GroupNorm(8 if d >= 64 else 1, d),
             nn.LeakyReLU(0.02),
         )

@@ -46,6 +46,9 @@ class Sample:
     gripper_open: int
     ignore_collisions: int
     task: str
+    # (n,) bool: the points the augmentation left inside the cube (None: all of them). Points
+    # outside stay in the arrays, never drawn: cheaper than copying the rest out.
+    inside: np.ndarray | None = None
 
 
 def proprioception(observation: Observation, step: int) -> np.ndarray:
@@ -173,7 +176,9 @@ def load_samples(
 
 def collate(samples: list[Sample], text_encoder: TextEncoder, rotation_bins) -> Batch:
     """Stack samples into a Batch; ``rotation_bins`` maps (4,) quaternions to (3,) bins."""
-    points, colours, valid = pad_point_clouds([(s.points, s.colours) for s in samples])
+    points, colours, valid = pad_point_clouds(
+        [(s.points, s.colours) for s in samples], keep=[s.inside for s in samples]
+    )
     text, text_mask = text_encoder.encode([s.instruction for s in samples])
     return Batch(
         points=points,
