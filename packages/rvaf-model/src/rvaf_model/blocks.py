@@ -15,6 +15,30 @@ from torch import nn
 
 from ampattention import AmpAttention
 from rvaf_model.config import AttentionVariant
+from rvaf_model.reference_paths import use_reference
+
+
+class _GatedGelu(torch.autograd.Function):
+    """a ⊙ GELU(g) of h = [a; g] (…, 2H) → (…, H), with a backward that writes the two halves
+    of dh in place: the same gradient as chunk → gelu → multiply, without concatenating the
+    halves' gradients (a copy of h's size per call)."""
+
+    @staticmethod
+    def forward(ctx, hidden: torch.Tensor) -> torch.Tensor:
+        value, gate = hidden.chunk(2, dim=-1)
+        activated = F.gelu(gate)
+        ctx.save_for_backward(hidden, activated)
+        return value * activated
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        hidden, activated = ctx.saved_tensors
+        value, gate = hidden.chunk(2, dim=-1)
+        grad_hidden = torch.empty_like(hidden)
+        grad_value, grad_gate = grad_hidden.chunk(2, dim=-1)
+        torch.mul(grad, activated, out=grad_value)
+        torch.ops.aten.gelu_backward.grad_input(grad * value, gate, grad_input=grad_gate)
+        return grad_hidden
 
 
 class GEGLUFeedForward(nn.Module):
@@ -28,8 +52,11 @@ class GEGLUFeedForward(nn.Module):
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        value, gate = self.proj_in(x).chunk(2, dim=-1)  # (b, n, 4d) each
-        return self.proj_out(self.dropout(value * F.gelu(gate)))
+        hidden = self.proj_in(x)  # (b, n, 2·4d): value and gate
+        if use_reference():
+            value, gate = hidden.chunk(2, dim=-1)  # (b, n, 4d) each
+            return self.proj_out(self.dropout(value * F.gelu(gate)))
+        return self.proj_out(self.dropout(_GatedGelu.apply(hidden)))
 
 
 class AttentionBlock(nn.Module):

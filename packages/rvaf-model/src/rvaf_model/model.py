@@ -62,6 +62,10 @@ class RVAFModel(nn.Module):
         self.instruction_summary = nn.Linear(text_dim, config.width)
         self.action_head = ActionHead(config.width, len(config.views), config.rotation_bins)
         self.register_buffer("grid", cube_grid(config.grid_resolution), persistent=False)
+        # The grid's pixels in a stage's views: in each stage's own frame the grid is the
+        # same, so its projection is a constant (1, v, g, 2), computed once.
+        grid_pixels = self.renderer.project(self.grid[None])
+        self.register_buffer("grid_pixels", grid_pixels, persistent=False)
 
     # ------------------------------------------------------------------ rendering
 
@@ -140,7 +144,7 @@ class RVAFModel(nn.Module):
 
     # ------------------------------------------------------------------ inference
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(self, batch: Batch) -> Prediction:
         config = self.config
         b = batch.size
@@ -152,7 +156,8 @@ class RVAFModel(nn.Module):
                 center = point
             heatmaps, features = self._run_stage(stage, batch, center)
             grid = self.grid.to(heatmaps.device)[None].expand(b, -1, -1)  # in this stage's frame
-            scores = heatmap_scores(heatmaps, self.renderer.project(grid), config.image_size)
+            grid_pixels = self.grid_pixels.to(heatmaps.device).expand(b, -1, -1, -1)
+            scores = heatmap_scores(heatmaps, grid_pixels, config.image_size)
             local = grid[torch.arange(b), scores.argmax(dim=1)]  # (b, 3)
             point = local if center is None else center + local / config.zoom
             pixels = self._project(point[:, None], center)[:, :, 0]

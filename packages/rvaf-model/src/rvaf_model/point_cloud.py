@@ -72,18 +72,26 @@ def fuse_observation(
     The crop keeps points on the bounds (inclusive), so they land on the cube's faces.
     """
     bounds = check_bounds(scene_bounds)
+    low, high = bounds[:3], bounds[3:]
     all_points, all_colours = [], []
     for frame in observation.cameras.values():
         points, valid = backproject(frame.depth, frame.camera)  # (H, W, 3) metres, (H, W)
-        all_points.append(points[valid])  # (n, 3)
-        all_colours.append(frame.rgb[valid])  # (n, 3) uint8
+        # One mask per camera, reading and crop together, and one gather of the kept pixels
+        # by their flat indices (the crop as three column comparisons: np.all over the last
+        # axis, and boolean indexing of the (H, W, 3) arrays, are several times slower).
+        keep = valid.copy()
+        for axis in range(3):
+            column = points[..., axis]
+            keep &= (column >= low[axis]) & (column <= high[axis])
+        kept = np.flatnonzero(keep)  # row-major pixel order, as points[keep]
+        all_points.append(np.take(points.reshape(-1, 3), kept, axis=0))  # (n, 3)
+        all_colours.append(np.take(frame.rgb.reshape(-1, 3), kept, axis=0))  # (n, 3) uint8
     points = np.concatenate(all_points, axis=0)
     colours = np.concatenate(all_colours, axis=0)
-    inside = np.all((points >= bounds[:3]) & (points <= bounds[3:]), axis=-1)
-    cube = base_to_cube(points[inside], bounds)
+    cube = base_to_cube(points, bounds)
     # The float64 → float32 cast can push a point on a face a hair outside; keep it on the face.
     cube = np.clip(cube, -1.0, 1.0).astype(np.float32)
-    return cube, (colours[inside].astype(np.float32) / 255.0)
+    return cube, (colours.astype(np.float32) / 255.0)
 
 
 def _as_cpu_float(array: np.ndarray | torch.Tensor) -> torch.Tensor:

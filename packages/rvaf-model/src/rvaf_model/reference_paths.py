@@ -3,9 +3,10 @@
 Some layers compute the same function in a faster way than the obvious module call: the
 patch embedding as one matrix product over flattened patches instead of a strided
 convolution (``stage_network.PatchConv2d``), the upsampling head's 1×1 convolutions as one
-product over the pixels (``upsampling.ConvexUpsampleHead``). Inside ``with reference_paths():``
-they run their reference path instead, so that tests can hold the whole model's loss and
-gradients on the fast paths to those on the reference paths.
+product over the pixels (``upsampling.ConvexUpsampleHead``), the feed-forward's gated GELU with
+a backward that writes its input gradient's halves in place (``blocks.GEGLUFeedForward``).
+Inside ``with reference_paths():`` they run their reference path instead, so that tests can
+hold the whole model's loss and gradients on the fast paths to those on the reference paths.
 """
 
 from __future__ import annotations

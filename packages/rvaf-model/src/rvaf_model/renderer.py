@@ -192,15 +192,16 @@ class VirtualViewRenderer(nn.Module):
         moved = _to_stage(points.float(), center, zoom).reshape(b * n, 3)  # (b n, 3)
         keep = valid.reshape(b * n) & (moved.abs() <= 1.0).all(-1)  # (b n,)
         chosen = keep.nonzero().squeeze(1)  # (k,) flat index into (b n): padding leaves here
-        zbuffer = self._zbuffer(moved[chosen], chosen, n, b)  # (v b, h, w) keys
+        # index_select, not moved[chosen]: the same rows, several times faster on a CPU.
+        zbuffer = self._zbuffer(moved.index_select(0, chosen), chosen, n, b)  # (v b, h, w)
         zbuffer = _min_filter(zbuffer, self.point_radius_px)
 
         filled = zbuffer != _SENTINEL  # (v b, h, w)
         winner = torch.where(filled, zbuffer & _INDEX_MASK, 0).flatten()  # (v b h w,)
         to_images = "(v b h w) c -> b v c h w"
         mask = rearrange(filled, "(v b) h w -> b v 1 h w", b=b).float()
-        xyz = rearrange(moved[winner], to_images, b=b, v=v, h=s) * mask
-        rgb = colours.reshape(b * n, 3).float()[winner]  # (v b h w, 3)
+        xyz = rearrange(moved.index_select(0, winner), to_images, b=b, v=v, h=s) * mask
+        rgb = colours.reshape(b * n, 3).float().index_select(0, winner)  # (v b h w, 3)
         images[:, :, RGB] = rearrange(rgb, to_images, b=b, v=v, h=s) * mask
         images[:, :, XYZ] = xyz
         # Depth from the winner's own coordinate: (p·forward + 1)/2, per view.
