@@ -11,6 +11,7 @@ import torch
 
 import ampattention
 from rvaf_model.augmentation import augment
+from rvaf_model.blocks import GEGLUFeedForward
 from rvaf_model.config import quickstart
 from rvaf_model.model import RVAFModel
 from rvaf_model.point_cloud import pad_point_clouds
@@ -58,6 +59,12 @@ def test_the_upsampling_head_is_its_convolutions(channels: int, ratio: int, side
     torch.manual_seed(0)
     head = ConvexUpsampleHead(16, channels, ratio)
     _assert_same_outputs_and_gradients(head, torch.randn(3, 16, side, side, requires_grad=True))
+
+
+def test_the_gated_gelu_is_chunk_gelu_multiply() -> None:
+    torch.manual_seed(0)
+    feed_forward = GEGLUFeedForward(16, 2)
+    _assert_same_outputs_and_gradients(feed_forward, torch.randn(3, 7, 16, requires_grad=True))
 
 
 def test_the_fused_self_attention_projection_is_the_three_projections() -> None:
