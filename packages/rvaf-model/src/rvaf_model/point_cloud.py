@@ -71,6 +71,15 @@ def fuse_observation(
     (no reading) is dropped; NaN or negative depth raises ``DepthError`` (``backproject``).
     The crop keeps points on the bounds (inclusive), so they land on the cube's faces.
     """
+    points, colours = fuse_observation_base(observation, scene_bounds)
+    return cloud_to_cube(points, colours, scene_bounds)
+
+
+def fuse_observation_base(
+    observation: Observation, scene_bounds: object
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fuse_observation`'s points before the cube: (N, 3) float64 metres in the base
+    frame and (N, 3) uint8 RGB, so that a caller that subsamples converts only what it keeps."""
     bounds = check_bounds(scene_bounds)
     low, high = bounds[:3], bounds[3:]
     all_points, all_colours = [], []
@@ -86,9 +95,14 @@ def fuse_observation(
         kept = np.flatnonzero(keep)  # row-major pixel order, as points[keep]
         all_points.append(np.take(points.reshape(-1, 3), kept, axis=0))  # (n, 3)
         all_colours.append(np.take(frame.rgb.reshape(-1, 3), kept, axis=0))  # (n, 3) uint8
-    points = np.concatenate(all_points, axis=0)
-    colours = np.concatenate(all_colours, axis=0)
-    cube = base_to_cube(points, bounds)
+    return np.concatenate(all_points, axis=0), np.concatenate(all_colours, axis=0)
+
+
+def cloud_to_cube(
+    points: np.ndarray, colours: np.ndarray, scene_bounds: object
+) -> tuple[np.ndarray, np.ndarray]:
+    """Base-frame points (N, 3) metres and uint8 colours → float32 cube points and [0, 1] RGB."""
+    cube = base_to_cube(points, scene_bounds)
     # The float64 → float32 cast can push a point on a face a hair outside; keep it on the face.
     cube = np.clip(cube, -1.0, 1.0).astype(np.float32)
     return cube, (colours.astype(np.float32) / 255.0)

@@ -198,16 +198,19 @@ class VirtualViewRenderer(nn.Module):
 
         filled = zbuffer != _SENTINEL  # (v b, h, w)
         winner = torch.where(filled, zbuffer & _INDEX_MASK, 0).flatten()  # (v b h w,)
-        to_images = "(v b h w) c -> b v c h w"
-        mask = rearrange(filled, "(v b) h w -> b v 1 h w", b=b).float()
-        xyz = rearrange(moved.index_select(0, winner), to_images, b=b, v=v, h=s) * mask
-        rgb = colours.reshape(b * n, 3).float().index_select(0, winner)  # (v b h w, 3)
-        images[:, :, RGB] = rearrange(rgb, to_images, b=b, v=v, h=s) * mask
-        images[:, :, XYZ] = xyz
-        # Depth from the winner's own coordinate: (p·forward + 1)/2, per view.
-        forward = self.axes[:, 2].to(device)  # (v, 3)
-        depth = (torch.einsum("bvchw,vc->bvhw", xyz, forward) + 1.0) * 0.5
-        images[:, :, DEPTH] = torch.where(mask[:, :, 0] > 0, depth, EMPTY_DEPTH)
+        # RGB and xyz of every pixel's winner in one gather, zero where no point landed.
+        source = torch.cat([colours.reshape(b * n, 3).float(), moved], dim=1)  # (b n, 6)
+        gathered = source.index_select(0, winner).mul_(filled.reshape(-1, 1))  # (v b h w, 6)
+        images[:, :, : XYZ.stop] = rearrange(
+            gathered, "(v b h w) c -> b v c h w", b=b, v=v, h=s
+        )  # channels 0-2 RGB, 3-5 xyz
+        # Depth (p·forward + 1)/2 from the winner's own coordinate: the views are axis-aligned,
+        # so p·forward is one signed coordinate of p.
+        xyz = images[:, :, XYZ]  # (b, v, 3, h, w)
+        for index, (_, _, (axis, sign)) in enumerate(self._axis_signs):
+            depth = (xyz[:, index, axis] * float(sign) + 1.0) * 0.5  # (b, h, w)
+            empty = ~filled[index * b : (index + 1) * b]
+            images[:, index, DEPTH] = depth.masked_fill_(empty, EMPTY_DEPTH)
         return images
 
     def _zbuffer(

@@ -27,7 +27,12 @@ from rvaf_core.dataset_format import DATASET_JSON, EPISODES_DIR, episode_dir_nam
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig
-from rvaf_model.point_cloud import base_to_cube, fuse_observation, pad_point_clouds
+from rvaf_model.point_cloud import (
+    base_to_cube,
+    cloud_to_cube,
+    fuse_observation_base,
+    pad_point_clouds,
+)
 from rvaf_model.text_encoder import TextEncoder
 
 logger = logging.getLogger(__name__)
@@ -60,12 +65,13 @@ def proprioception(observation: Observation, step: int) -> np.ndarray:
 def observation_cloud(
     observation: Observation, config: RVAFConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Fused, cropped and subsampled cloud of an observation."""
-    points, colours = fuse_observation(observation, config.scene_bounds)
+    """Fused, cropped and subsampled cloud of an observation, in the cube (float32) with [0, 1]
+    colours: ``fuse_observation`` subsampled, converted after the subsample (the same values)."""
+    points, colours = fuse_observation_base(observation, config.scene_bounds)
     if len(points) > config.max_points:
         keep = rng.choice(len(points), config.max_points, replace=False)
         points, colours = points[keep], colours[keep]
-    return points, colours
+    return cloud_to_cube(points, colours, config.scene_bounds)
 
 
 def make_sample(
