@@ -88,6 +88,8 @@ def test_joint_position_and_velocity_limits(kinematics: ArmKinematics) -> None:
 def test_box_and_config_validation() -> None:
     with pytest.raises(ValueError, match="lower < upper"):
         WorkspaceBox((0, 0, 0), (1, -1, 1))
+    with pytest.raises(ValueError, match="must be finite"):
+        WorkspaceBox((0, 0, -float("inf")), (1, 1, 1))
     with pytest.raises(ValueError, match="watchdog_timeout"):
         SafetyConfig(watchdog_timeout=0)
     with pytest.raises(ValueError, match="max_trajectory_samples"):

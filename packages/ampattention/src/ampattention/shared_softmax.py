@@ -284,17 +284,24 @@ def _cmrr_coefficients(ctx, grad_term, diff_norm, cm_norm, b, h, n):
     return alpha.view(b * h, n, 1), beta.view(b * h, n, 1)
 
 
+def _core_inputs(q, k, v, mask, batch: int, pairs_per_batch: int):
+    """q, k, v in float32 (token-major, as given) and the mask as the compiled core reads it:
+    (P, 2|1, n|1, m) with a dense keys' axis."""
+    q, k, v = (x if x.dtype == torch.float32 else x.to(torch.float32) for x in (q, k, v))
+    mask = mask_per_pair(mask, batch, pairs_per_batch, torch.float32)
+    if mask is not None and mask.stride(-1) != 1:
+        mask = mask.contiguous()
+    return q, k, v, mask
+
+
 def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Settings):
     """Every pair in one call of the compiled core, on the token-major inputs themselves."""
     precision = torch.float32
     b, n, h, _, e = q.shape
     f = v.shape[3]
     pairs = b * h
-    q, k, v = (x.to(precision) for x in (q, k, v))
+    q, k, v, mask = _core_inputs(q, k, v, mask, b, h)
     q_maps, k_maps = q.flatten(2, 3), k.flatten(2, 3)  # (b, n|m, 2h, e) views
-    mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
-    if mask is not None and mask.stride(-1) != 1:
-        mask = mask.contiguous()  # the core reads the keys' axis densely
     new = {"dtype": precision, "device": q.device}
     per_map = torch.empty(pairs, 2, n, f, **new)  # A2, A1
     neg_log_sum_exp = torch.empty(pairs, 2, n, **new)
@@ -330,14 +337,10 @@ def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: 
 def _compiled_inference(q, k, v, norm_weight, mask, settings: _Settings) -> torch.Tensor:
     """Forward only, no autograd: the core's inference op, which multiplies each pair's value
     once by the combined map P2 − λ·P1 (the same heads as the training forward)."""
-    precision = torch.float32
     b, n, _, e = q.shape
     h, f = v.shape[2], v.shape[3]
-    q, k, v = (x if x.dtype == precision else x.to(precision) for x in (q, k, v))
-    mask = mask_per_pair(mask, b, h, precision)
-    if mask is not None and mask.stride(-1) != 1:
-        mask = mask.contiguous()
-    heads = torch.empty(b, n, h, f, dtype=precision, device=q.device)
+    q, k, v, mask = _core_inputs(q, k, v, mask, b, h)
+    heads = torch.empty(b, n, h, f, dtype=torch.float32, device=q.device)
     native_core.core().forward_inference(
         q,
         k,

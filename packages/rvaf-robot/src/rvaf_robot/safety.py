@@ -55,6 +55,11 @@ class WorkspaceBox:
             raise ValueError(
                 f"workspace box needs lower < upper per axis: {self.lower}, {self.upper}"
             )
+        if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper))):
+            raise ValueError(
+                f"workspace box bounds must be finite metres (an infinite box checks nothing): "
+                f"{self.lower}, {self.upper}"
+            )
 
     def contains(self, position: np.ndarray) -> bool:
         p = np.asarray(position, float)

@@ -264,6 +264,29 @@ std::vector<float> scaled_weight(const std::optional<Tensor>& norm_weight, doubl
   return scaled;
 }
 
+// Both maps' unnormalised weights exp(s − max s) of a tile's rows [r0, r0 + r) of pair p,
+// into tile (2r, m) (map t's rows at t·r); their row sums into sums (2r); with neg_lse, each
+// row's −log-sum-exp into neg_lse (P, 2, n).
+void tile_weights(const Tensor& q, const Tensor& k, const std::optional<Tensor>& mask, bool causal,
+                  float scale, int64_t p, int64_t r0, int64_t r, int64_t h, float* tile,
+                  float* sums, const Tensor* neg_lse) {
+  const int64_t n = q.size(1), m = k.size(1), e = q.size(3);
+  for (int64_t t = 0; t < 2; ++t) {
+    const Rows queries = map_rows(q, p, t, h), keys = map_rows(k, p, t, h);
+    float* scores = tile + t * r * m;
+    gemm(false, true, r, m, e, scale, queries.row(r0), queries.step, keys.base, keys.step, 0.f,
+         scores, m);
+    mask_scores(scores, r, m, mask, p, t, r0, causal);
+    float* lse = neg_lse != nullptr ? neg_lse->data_ptr<float>() + (p * 2 + t) * n + r0 : nullptr;
+    for (int64_t i = 0; i < r; ++i) {
+      float* row = scores + i * m;
+      const float shift = row_max(row, m);
+      sums[t * r + i] = exp_shifted_sum(row, m, shift);
+      if (lse != nullptr) lse[i] = -shift - std::log(sums[t * r + i]);
+    }
+  }
+}
+
 // ---------------------------------------------------------------- forward
 
 // The maps of every pair, their log-sum-exp, and the heads' outputs with the CMRR norms.
@@ -276,7 +299,7 @@ void forward(const Tensor& q, const Tensor& k, const Tensor& v, const std::optio
              const Tensor& neg_lse, const Tensor& heads, const Tensor& diff_norm,
              const Tensor& cm_norm, const Tensor& inv_rms) {
   const Shapes s = check_inputs(q, k, v, mask);
-  const int64_t pairs = s.pairs(), n = s.n, m = s.m, e = s.e, f = s.f, h = s.h;
+  const int64_t pairs = s.pairs(), n = s.n, m = s.m, f = s.f, h = s.h;
   TORCH_CHECK(rows > 0, "shared_softmax_core: rows must be positive");
   check_contiguous(maps, {pairs, 2, n, f}, "maps");
   check_contiguous(neg_lse, {pairs, 2, n}, "neg_lse");
@@ -297,20 +320,8 @@ void forward(const Tensor& q, const Tensor& k, const Tensor& v, const std::optio
     for (int64_t task = 0; task < tasks; ++task) {
       const int64_t p = task / tiles, r0 = (task % tiles) * rows, r = std::min(rows, n - r0);
       const Rows values = pair_rows(v, p, h);
-      for (int64_t t = 0; t < 2; ++t) {
-        const Rows queries = map_rows(q, p, t, h), keys = map_rows(k, p, t, h);
-        float* scores = tile.data() + t * r * m;
-        gemm(false, true, r, m, e, static_cast<float>(scale), queries.row(r0), queries.step,
-             keys.base, keys.step, 0.f, scores, m);
-        mask_scores(scores, r, m, mask, p, t, r0, causal);
-        float* lse = neg_lse.data_ptr<float>() + (p * 2 + t) * n + r0;
-        for (int64_t i = 0; i < r; ++i) {  // unnormalised weights exp(s − max s), in place
-          float* row = scores + i * m;
-          const float shift = row_max(row, m);
-          sums[t * r + i] = exp_shifted_sum(row, m, shift);
-          lse[i] = -shift - std::log(sums[t * r + i]);
-        }
-      }
+      tile_weights(q, k, mask, causal, static_cast<float>(scale), p, r0, r, h, tile.data(),
+                   sums.data(), &neg_lse);
       gemm(false, false, 2 * r, f, m, 1.f, tile.data(), m, values.base, values.step, 0.f,
            products.data(), f);
       for (int64_t t = 0; t < 2; ++t) {  // normalised after the product: r·f divisions
@@ -374,7 +385,7 @@ void forward_inference(const Tensor& q, const Tensor& k, const Tensor& v,
                        double scale, double lam, const std::optional<Tensor>& norm_weight,
                        double output_scale, double eps, const Tensor& heads) {
   const Shapes s = check_inputs(q, k, v, mask);
-  const int64_t pairs = s.pairs(), n = s.n, m = s.m, e = s.e, f = s.f, h = s.h;
+  const int64_t pairs = s.pairs(), n = s.n, m = s.m, f = s.f, h = s.h;
   TORCH_CHECK(rows > 0, "shared_softmax_core: rows must be positive");
   check_shape(heads, {s.b, n, h, f}, "heads");
   const std::vector<float> scaled = scaled_weight(norm_weight, output_scale, f);
@@ -388,17 +399,8 @@ void forward_inference(const Tensor& q, const Tensor& k, const Tensor& v,
 #pragma omp for schedule(static)
     for (int64_t task = 0; task < tasks; ++task) {
       const int64_t p = task / tiles, r0 = (task % tiles) * rows, r = std::min(rows, n - r0);
-      for (int64_t t = 0; t < 2; ++t) {
-        const Rows queries = map_rows(q, p, t, h), keys = map_rows(k, p, t, h);
-        float* scores = tile.data() + t * r * m;
-        gemm(false, true, r, m, e, static_cast<float>(scale), queries.row(r0), queries.step,
-             keys.base, keys.step, 0.f, scores, m);
-        mask_scores(scores, r, m, mask, p, t, r0, causal);
-        for (int64_t i = 0; i < r; ++i) {
-          float* row = scores + i * m;
-          sums[t * r + i] = exp_shifted_sum(row, m, row_max(row, m));
-        }
-      }
+      tile_weights(q, k, mask, causal, static_cast<float>(scale), p, r0, r, h, tile.data(),
+                   sums.data(), nullptr);
       for (int64_t i = 0; i < r; ++i) {  // P2 − λ·P1, in place of P2's unnormalised weights
         float* w2 = tile.data() + i * m;
         const float* w1 = tile.data() + (r + i) * m;
