@@ -16,14 +16,18 @@ It returns the pairs' outputs D = A2 − λ·A1 (b, n, h, 2e), or the layer's he
 RMSNorm(D)·w·scale, and, when asked, the CMRR term of the layer (``cmrr.py``), all computed
 inside: the common mode C = (A1 + A2)/2, D itself and the norm's intermediates never become
 tensors of the caller's graph. Backward keeps the two maps' outputs A1, A2 and rebuilds D and
-C from them. At the paper size the layer's peak memory is 1.25× standard attention's (2×
+C from them. At the paper size the layer's peak memory is 1.16× standard attention's (2×
 through SDPA).
 
-The maps' part, O(n·m), runs in one of two cores that compute the same function: the compiled
-C++ core (``native_core.py``, ``csrc/shared_softmax_core.cpp``) on all pairs in one call,
-where a compiler is available, or eager PyTorch calls block by block (``_eager_maps``,
-``_eager_input_gradients``). The O(n·f) rest (the norm, the CMRR term, the map-output
-gradients) is PyTorch calls in both.
+It runs in one of two cores that compute the same function:
+
+* the compiled C++ core (``native_core.py``, ``csrc/shared_softmax_core.cpp``), where a
+  compiler is available: everything (the maps, the norm, the CMRR norms, every gradient) for
+  all pairs in one call, reading the token-major inputs and writing the outputs and gradients
+  in place (``_compiled_forward``, ``_compiled_backward``); without autograd, an inference
+  operator that multiplies each value once by P2 − λ·P1 (``_compiled_inference``);
+* eager PyTorch calls block by block (``_eager_forward``, ``_eager_backward``), on pair-major
+  copies of the inputs.
 
 Arithmetic is in float32 at least. No dropout on the maps (the layer uses SDPA when it has
 dropout) and no returned weights (the reference path gives those).
