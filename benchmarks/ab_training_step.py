@@ -8,7 +8,7 @@ machine's noise on both sides alike; the table gives each round's ratio and the 
 A first, untimed round per side builds each side's compiled attention core (about 10 s) and
 the process caches.
 
-The step timed is the training loop's own (``rvaf_model.training``): the augmented global
+The step timed is the training loop's own (``rvaf_model.training.loop``): the augmented global
 batch, the collate, the loss, backward, gradient clipping and LAMB, from the same seed.
 
 Usage: ``uv run benchmarks/ab_training_step.py --data DATA --base REV [--preset quickstart]
@@ -29,17 +29,24 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ampattention", "rvaf-core", "rvaf-model", "rvaf-sim", "rvaf-robot", "rvaf-cli")
 
-# Runs in each side's process: only APIs that both sides have.
+# Runs in each side's process: only APIs that both sides have (under either module layout).
 CHILD = """
 import json, statistics, sys, time
 from functools import partial
 import torch
-from rvaf_model import training
 from rvaf_model.config import preset
-from rvaf_model.model import RVAFModel
-from rvaf_model.targets import quaternion_to_bins
-from rvaf_model.text_encoder import make_text_encoder
-from rvaf_model.training_data import load_samples
+try:  # the subpackage layout (issue 18)
+    from rvaf_model.encoders.text_encoder import make_text_encoder
+    from rvaf_model.network.model import RVAFModel
+    from rvaf_model.network.targets import quaternion_to_bins
+    from rvaf_model.training import loop as training
+    from rvaf_model.training.data import load_samples
+except ImportError:  # a base commit from before it: flat modules
+    from rvaf_model import training
+    from rvaf_model.model import RVAFModel
+    from rvaf_model.targets import quaternion_to_bins
+    from rvaf_model.text_encoder import make_text_encoder
+    from rvaf_model.training_data import load_samples
 
 data, name, steps, warmup = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 config = preset(name)

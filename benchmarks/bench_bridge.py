@@ -166,9 +166,9 @@ def _reachable_goal(kinematics: ArmKinematics, start: np.ndarray, action: Keyfra
 
 def bench_deploy_step(steps: int) -> None:
     from rvaf_model.config import quickstart
-    from rvaf_model.model import RVAFModel
+    from rvaf_model.encoders.text_encoder import make_text_encoder
+    from rvaf_model.network.model import RVAFModel
     from rvaf_model.policy import RVAFPolicy
-    from rvaf_model.text_encoder import make_text_encoder
 
     config = quickstart()
     encoder = make_text_encoder(

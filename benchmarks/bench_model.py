@@ -21,7 +21,7 @@ import torch
 from model_timing import TEXT_DIM, peak_mib, time_model
 
 from rvaf_model.config import preset
-from rvaf_model.model import RVAFModel
+from rvaf_model.network.model import RVAFModel
 
 
 def measure(preset_name: str, attention: str, batch_size: int, reps: int, device: str) -> dict:

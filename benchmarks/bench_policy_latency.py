@@ -22,10 +22,10 @@ import numpy as np
 import torch
 
 from rvaf_model.config import preset
-from rvaf_model.model import RVAFModel
+from rvaf_model.encoders.text_encoder import make_text_encoder
+from rvaf_model.network.model import RVAFModel
 from rvaf_model.policy import RVAFPolicy
-from rvaf_model.text_encoder import make_text_encoder
-from rvaf_model.training_data import observation_cloud
+from rvaf_model.training.data import observation_cloud
 from rvaf_sim.simulation import Simulation
 
 

@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from rvaf_model.renderer import VirtualViewRenderer
+from rvaf_model.geometry.renderer import VirtualViewRenderer
 
 
 def time_render(

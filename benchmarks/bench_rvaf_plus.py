@@ -26,13 +26,13 @@ import torch
 from model_timing import TEXT_DIM, median_seconds, peak_mib, time_model
 
 from rvaf_model.config import preset
-from rvaf_model.model import RVAFModel
+from rvaf_model.network.model import RVAFModel
 
 ENCODER_OF = {"tiny_plus": "test", "quickstart_plus": "hiera-tiny", "paper_plus": "hiera-base-plus"}
 
 
 def measure(name: str, batch_size: int, reps: int, device: str) -> dict:
-    from rvaf_model.sam2_weights import save_random_encoder
+    from rvaf_model.encoders.sam2_weights import save_random_encoder
 
     config = dataclasses.replace(preset(name), batch_size=batch_size)
     with tempfile.TemporaryDirectory() as scratch:

@@ -1,6 +1,6 @@
 """Training steps of a preset on synthetic batches: steps per second and peak memory.
 
-The step is the training loop's (``rvaf_model.training``): forward with the CMRR loss,
+The step is the training loop's (``rvaf_model.training.loop``): forward with the CMRR loss,
 backward, gradient clipping and LAMB over every trainable parameter, on a synthetic batch of
 the preset's size (``model_timing.synthetic_batch``: random clouds, instruction embeddings and
 targets), so that no dataset is needed on the machine that runs it. ``--autocast bf16`` runs
@@ -20,7 +20,7 @@ import torch
 from model_timing import TEXT_DIM, peak_mib, synthetic_batch
 
 from rvaf_model.config import preset
-from rvaf_model.model import RVAFModel
+from rvaf_model.network.model import RVAFModel
 
 
 def main() -> None:

@@ -10,8 +10,8 @@ from collections.abc import Callable
 
 import torch
 
-from rvaf_model.batch import Batch
-from rvaf_model.model import RVAFModel
+from rvaf_model.network.batch import Batch
+from rvaf_model.network.model import RVAFModel
 
 TEXT_DIM = 384  # MiniLM's width
 

@@ -1,6 +1,6 @@
 """Where one training step of a preset spends its time, on a real dataset (issue 17).
 
-Runs the training loop's own step (``rvaf_model.training``: the augmented global batch, the
+Runs the training loop's own step (``rvaf_model.training.loop``: the augmented global batch, the
 collate, the model's loss, backward, gradient clipping, LAMB) on the samples of ``--data`` and
 times each part: data (augmentation, padding and text features), every forward stage (virtual
 views, patches, intra-view and inter-view attention, upsampling, per stage; the action head;
@@ -29,13 +29,13 @@ from pathlib import Path
 import torch
 
 import ampattention
-from rvaf_model import model as model_module
-from rvaf_model import training
 from rvaf_model.config import preset
-from rvaf_model.model import RVAFModel
-from rvaf_model.targets import quaternion_to_bins
-from rvaf_model.text_encoder import make_text_encoder
-from rvaf_model.training_data import load_samples
+from rvaf_model.encoders.text_encoder import make_text_encoder
+from rvaf_model.network import model as model_module
+from rvaf_model.network.model import RVAFModel
+from rvaf_model.network.targets import quaternion_to_bins
+from rvaf_model.training import loop as training
+from rvaf_model.training.data import load_samples
 
 
 class Timers:

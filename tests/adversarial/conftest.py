@@ -30,7 +30,7 @@ def trained_run(collected_dataset: Path, tmp_path_factory: pytest.TempPathFactor
     """A run of the tiny preset trained 2 steps with a checkpoint after each (never modified:
     copy it): checkpoint/, metrics.csv, loss_curve.png."""
     from rvaf_model.config import tiny
-    from rvaf_model.training import TrainOptions, train
+    from rvaf_model.training.loop import TrainOptions, train
 
     run = tmp_path_factory.mktemp("trained") / "run"
     options = TrainOptions(data=collected_dataset, out=run, steps=2, save_every=1, progress=False)

@@ -24,7 +24,7 @@ import pytest
 
 from rvaf_core.dataset import Dataset, DatasetError, DatasetWriter
 from rvaf_model.config import tiny
-from rvaf_model.training_data import load_samples
+from rvaf_model.training.data import load_samples
 
 TASK = "reach_target"
 

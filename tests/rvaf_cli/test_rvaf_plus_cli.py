@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from rvaf_model.sam2_weights import save_random_encoder
+from rvaf_model.encoders.sam2_weights import save_random_encoder
 
 RVAF = [sys.executable, "-m", "rvaf_cli"]
 

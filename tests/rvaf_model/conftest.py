@@ -18,8 +18,8 @@ from rvaf_core.cameras import CameraParams, pinhole_intrinsics
 from rvaf_core.dataset import DatasetWriter
 from rvaf_core.geometry import euler_xyz_to_matrix, make_transform, matrix_to_quat
 from rvaf_core.types import CameraFrame, KeyframeAction, Observation
-from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig
+from rvaf_model.network.batch import Batch
 
 TEXT_DIM = 24  # width of the random instruction embeddings of ``random_batch``
 

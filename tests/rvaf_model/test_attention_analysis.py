@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from rvaf_model.attention_analysis import (
+from rvaf_model.analysis.attention import (
     capture_attention,
     occupied_pixels,
     relevance_masks,
@@ -19,8 +19,8 @@ from rvaf_model.attention_analysis import (
     trr_tir,
 )
 from rvaf_model.config import RVAFConfig, tiny
-from rvaf_model.model import RVAFModel
-from rvaf_model.renderer import VirtualViewRenderer
+from rvaf_model.geometry.renderer import VirtualViewRenderer
+from rvaf_model.network.model import RVAFModel
 
 TEXT_DIM = 24
 TEXT_TOKENS = 5

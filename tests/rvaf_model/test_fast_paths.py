@@ -10,16 +10,16 @@ import pytest
 import torch
 
 import ampattention
-from rvaf_model.augmentation import augment
-from rvaf_model.blocks import GEGLUFeedForward
 from rvaf_model.config import quickstart
-from rvaf_model.model import RVAFModel
-from rvaf_model.point_cloud import pad_point_clouds
-from rvaf_model.reference_paths import reference_paths
-from rvaf_model.renderer import VirtualViewRenderer
-from rvaf_model.stage_network import PatchConv2d
-from rvaf_model.training_data import Sample
-from rvaf_model.upsampling import ConvexUpsampleHead
+from rvaf_model.geometry.point_cloud import pad_point_clouds
+from rvaf_model.geometry.renderer import VirtualViewRenderer
+from rvaf_model.network.blocks import GEGLUFeedForward
+from rvaf_model.network.model import RVAFModel
+from rvaf_model.network.reference_paths import reference_paths
+from rvaf_model.network.stage_network import PatchConv2d
+from rvaf_model.network.upsampling import ConvexUpsampleHead
+from rvaf_model.training.augmentation import augment
+from rvaf_model.training.data import Sample
 
 TEXT_DIM = 24
 

@@ -10,12 +10,17 @@ import pytest
 import torch
 
 from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, quat_to_matrix
-from rvaf_model.checkpoint import CheckpointError, load_config, load_weights, save_checkpoint
+from rvaf_model.checkpoint.directory import (
+    CheckpointError,
+    load_config,
+    load_weights,
+    save_checkpoint,
+)
 from rvaf_model.config import paper, preset, quickstart, tiny
-from rvaf_model.heatmap_point import cube_grid, heatmap_scores
-from rvaf_model.model import RVAFModel
-from rvaf_model.renderer import VirtualViewRenderer
-from rvaf_model.targets import bins_to_quaternion, gaussian_heatmaps, quaternion_to_bins
+from rvaf_model.geometry.renderer import VirtualViewRenderer
+from rvaf_model.network.heatmap_point import cube_grid, heatmap_scores
+from rvaf_model.network.model import RVAFModel
+from rvaf_model.network.targets import bins_to_quaternion, gaussian_heatmaps, quaternion_to_bins
 
 TEXT_DIM = 24
 

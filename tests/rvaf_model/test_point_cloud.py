@@ -10,13 +10,13 @@ import torch
 from rvaf_core.cameras import CameraParams, DepthError, pinhole_intrinsics
 from rvaf_core.geometry import euler_xyz_to_matrix, make_transform
 from rvaf_core.types import CameraFrame, Observation
-from rvaf_model.point_cloud import (
+from rvaf_model.geometry.point_cloud import (
     base_to_cube,
     cube_to_base,
     fuse_observation,
     pad_point_clouds,
 )
-from rvaf_model.renderer import DEPTH, VirtualViewRenderer
+from rvaf_model.geometry.renderer import DEPTH, VirtualViewRenderer
 
 BOUNDS = np.array([-0.3, -0.5, -0.1, 0.7, 0.5, 0.9])  # 1 m on each side, as RVT's
 PLANE_Z = 0.05  # metres: the table top the cameras see

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from rvaf_model.renderer import (
+from rvaf_model.geometry.renderer import (
     DEPTH,
     PIXEL_LOC,
     RGB,

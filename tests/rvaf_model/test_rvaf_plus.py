@@ -18,9 +18,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from rvaf_model.adapter_checkpoint import ADAPTER_FILE, BASE_ENCODER_FILE, frozen_base_names
-from rvaf_model.batch import Batch
-from rvaf_model.checkpoint import (
+from rvaf_model.checkpoint.adapter import ADAPTER_FILE, BASE_ENCODER_FILE, frozen_base_names
+from rvaf_model.checkpoint.directory import (
     MODEL_FILE,
     CheckpointError,
     load_config,
@@ -28,16 +27,17 @@ from rvaf_model.checkpoint import (
     save_checkpoint,
 )
 from rvaf_model.config import RVAFConfig, Sam2Settings, paper_plus, quickstart_plus, tiny, tiny_plus
-from rvaf_model.model import RVAFModel
-from rvaf_model.multires_upsampling import MultiResolutionUpsampleHead
-from rvaf_model.sam2_weights import (
+from rvaf_model.encoders.sam2_weights import (
     Sam2WeightsError,
     fingerprint,
     load_vision_model,
     random_vision_config,
     save_random_encoder,
 )
-from rvaf_model.upsampling import ConvexUpsampleHead
+from rvaf_model.network.batch import Batch
+from rvaf_model.network.model import RVAFModel
+from rvaf_model.network.multires_upsampling import MultiResolutionUpsampleHead
+from rvaf_model.network.upsampling import ConvexUpsampleHead
 
 TEXT_DIM = 24
 MINILM_DIM = 384  # the default text encoder's width, for checkpoints loaded by RVAFPolicy
@@ -98,7 +98,7 @@ def test_forward_backward_and_predict(encoder_dir: Path, multires: bool, random_
 
 
 def test_only_lora_and_the_new_layers_receive_gradients(encoder_dir: Path, random_batch) -> None:
-    from rvaf_model.training import _make_optimizer
+    from rvaf_model.training.loop import _make_optimizer
 
     model = _model(_config(encoder_dir))
     loss, _ = model(random_batch(model.config, n=600))

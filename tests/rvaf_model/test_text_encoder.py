@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from transformers import CLIPConfig, CLIPModel, CLIPTextConfig, CLIPTextModel, CLIPTokenizer
 
-from rvaf_model.text_encoder import (
+from rvaf_model.encoders.text_encoder import (
     CacheInfo,
     ClipTextEncoder,
     MiniLMTextEncoder,
@@ -60,7 +60,7 @@ def test_tokens_and_mask_have_the_documented_shapes(minilm: MiniLMTextEncoder) -
 
 def test_long_instruction_is_truncated_to_max_tokens(caplog: pytest.LogCaptureFixture) -> None:
     encoder = MiniLMTextEncoder(max_tokens=8)
-    with caplog.at_level(logging.WARNING, logger="rvaf_model.text_encoder"):
+    with caplog.at_level(logging.WARNING, logger="rvaf_model.encoders.text_encoder"):
         tokens, mask = encoder.encode([INSTRUCTIONS[2]])
     assert tokens.shape == (1, 8, 384)
     assert mask.all()
@@ -235,7 +235,7 @@ def refuse(*args, **kwargs):
 socket.socket.connect = refuse
 socket.socket.connect_ex = refuse
 socket.create_connection = refuse
-from rvaf_model.text_encoder import MiniLMTextEncoder
+from rvaf_model.encoders.text_encoder import MiniLMTextEncoder
 tokens, mask = MiniLMTextEncoder().encode(["open the drawer"])
 print(tuple(tokens.shape), len(attempts))
 """

@@ -18,7 +18,7 @@ from safetensors.torch import load_file
 from rvaf_core.dataset import Dataset, DatasetError
 from rvaf_model.config import RVAFConfig, tiny
 from rvaf_model.policy import RVAFPolicy
-from rvaf_model.training import TrainOptions, train
+from rvaf_model.training.loop import TrainOptions, train
 
 NO_AUGMENTATION = {"translation_noise": 0.0, "yaw_noise_degrees": 0.0}
 
@@ -123,7 +123,7 @@ DDP_SCRIPT = """
 import dataclasses, sys
 from pathlib import Path
 from rvaf_model.config import tiny
-from rvaf_model.training import TrainOptions, train
+from rvaf_model.training.loop import TrainOptions, train
 config = dataclasses.replace(tiny(), batch_size=int(sys.argv[3]), stage2_location_noise=0.0,
                              rotation_jitter_bins=0)
 train(config, TrainOptions(data=Path(sys.argv[1]), out=Path(sys.argv[2]), steps=2,
@@ -163,7 +163,7 @@ def test_two_ddp_processes_match_one_process(tmp_path: Path, synthetic_dataset: 
 
 
 def test_global_batches_balance_tasks_and_depend_on_seed_and_step_only() -> None:
-    from rvaf_model.training import global_batch_indices
+    from rvaf_model.training.loop import global_batch_indices
 
     tasks = ["many"] * 90 + ["few"] * 10
     first = global_batch_indices(0, 5, tasks, 400)

@@ -77,7 +77,7 @@ def _run_once(config: AblationConfig, data: Path, variant: str, seed: int) -> di
     from rvaf_cli.attention_focus import attention_focus
     from rvaf_model.config import preset
     from rvaf_model.policy import RVAFPolicy
-    from rvaf_model.training import TrainOptions, train
+    from rvaf_model.training.loop import TrainOptions, train
     from rvaf_sim.evaluation import EvalConfig, evaluate, evaluation_seeds
 
     run = config.out / variant / f"seed{seed}"

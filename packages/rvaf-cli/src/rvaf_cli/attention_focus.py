@@ -26,16 +26,20 @@ class AttentionFocus:
 def attention_focus(
     policy, tasks: tuple[str, ...], seeds: list[int], figure_dir: Path | None = None
 ) -> AttentionFocus:
-    from rvaf_model.attention_analysis import (
+    from rvaf_model.analysis.attention import (
         capture_attention,
         occupied_pixels,
         relevance_masks,
         save_attention_figure,
         trr_tir,
     )
-    from rvaf_model.batch import Batch
-    from rvaf_model.point_cloud import fuse_observation, fuse_segmentation, pad_point_clouds
-    from rvaf_model.training_data import proprioception
+    from rvaf_model.geometry.point_cloud import (
+        fuse_observation,
+        fuse_segmentation,
+        pad_point_clouds,
+    )
+    from rvaf_model.network.batch import Batch
+    from rvaf_model.training.data import proprioception
     from rvaf_sim.simulation import Simulation
 
     model, config = policy.model, policy.config

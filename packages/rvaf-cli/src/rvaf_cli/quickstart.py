@@ -1,7 +1,7 @@
 """The quickstart pipeline: demonstrations in simulation → training → evaluation on unseen
 episodes, all local. This module only chains the libraries (``rvaf_sim.collect``,
-``rvaf_model.training``, ``rvaf_sim.evaluation``); it lives in the CLI package because it is the
-one package allowed to depend on both the simulator and the model.
+``rvaf_model.training.loop``, ``rvaf_sim.evaluation``); it lives in the CLI package because it
+is the one package allowed to depend on both the simulator and the model.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def collect_demonstrations(
 def run_quickstart(config: QuickstartConfig) -> QuickstartResult:
     from rvaf_model.config import preset
     from rvaf_model.policy import RVAFPolicy
-    from rvaf_model.training import TrainOptions, train
+    from rvaf_model.training.loop import TrainOptions, train
     from rvaf_sim.evaluation import EvalConfig, evaluate
 
     seconds: dict[str, float] = {}

@@ -350,7 +350,7 @@ def quickstart_plus() -> RVAFConfig:
 
 def tiny_plus() -> RVAFConfig:
     """For tests: the tiny network on a tiny randomly initialised SAM2 given by path
-    (``sam2_weights.save_random_encoder``); LoRA rank 4 instead of 16 for speed."""
+    (``encoders.sam2_weights.save_random_encoder``); LoRA rank 4 instead of 16 for speed."""
     return dataclasses.replace(
         tiny(), sam2=Sam2Settings(weights=None, lora_rank=4, upsample_channels=(16, 8))
     )

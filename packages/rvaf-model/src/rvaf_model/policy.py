@@ -13,8 +13,7 @@ import numpy as np
 import torch
 
 from rvaf_core.types import KeyframeAction, Observation
-from rvaf_model.batch import Batch
-from rvaf_model.checkpoint import (
+from rvaf_model.checkpoint.directory import (
     CheckpointError,
     load_config,
     load_weights,
@@ -22,11 +21,12 @@ from rvaf_model.checkpoint import (
     verify_checkpoint,
 )
 from rvaf_model.config import RVAFConfig
-from rvaf_model.model import Prediction, RVAFModel
-from rvaf_model.point_cloud import cube_to_base, pad_point_clouds
-from rvaf_model.targets import bins_to_quaternion
-from rvaf_model.text_encoder import TextEncoder, make_text_encoder
-from rvaf_model.training_data import observation_cloud, proprioception
+from rvaf_model.encoders.text_encoder import TextEncoder, make_text_encoder
+from rvaf_model.geometry.point_cloud import cube_to_base, pad_point_clouds
+from rvaf_model.network.batch import Batch
+from rvaf_model.network.model import Prediction, RVAFModel
+from rvaf_model.network.targets import bins_to_quaternion
+from rvaf_model.training.data import observation_cloud, proprioception
 
 
 class RVAFPolicy:

@@ -30,10 +30,10 @@ def eval_command(
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
     from rvaf_cli.errors import fail, refused
-    from rvaf_model.checkpoint import CheckpointError, training_cameras
+    from rvaf_model.checkpoint.directory import CheckpointError, training_cameras
+    from rvaf_model.encoders.sam2_weights import Sam2WeightsError
     from rvaf_model.policy import RVAFPolicy
-    from rvaf_model.sam2_weights import Sam2WeightsError
-    from rvaf_model.training import (
+    from rvaf_model.training.loop import (
         TrainingError,
         check_device,
         check_output_directory,

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rvaf_model.config import Sam2Settings
-from rvaf_model.sam2_weights import (
+from rvaf_model.encoders.sam2_weights import (
     HOW_TO_GET_WEIGHTS,
     Sam2WeightsError,
     fingerprint,

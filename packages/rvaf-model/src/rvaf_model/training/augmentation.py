@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, quat_to_matrix
-from rvaf_model.training_data import Sample
+from rvaf_model.training.data import Sample
 
 TARGET_MARGIN = 0.95  # the target must stay within this fraction of the cube
 

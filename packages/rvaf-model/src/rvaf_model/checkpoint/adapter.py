@@ -1,13 +1,13 @@
 """RVAF++ checkpoints: what was trained, without SAM2's frozen base weights.
 
-In place of ``model.safetensors`` an RVAF++ checkpoint directory (``checkpoint.py``) holds
+In place of ``model.safetensors`` an RVAF++ checkpoint directory (``directory.py``) holds
 
 - ``adapter.safetensors``: every tensor of the model's state except the encoder's frozen base:
   the LoRA A/B matrices and all of RVAF's own layers (patch embedding, SAM2 fusion,
   attention, heads);
 - ``base_encoder.json``: the base encoder the adapter goes onto: where it was loaded from
-  (``weights``), a fingerprint of its weights (``sam2_weights.fingerprint``), its parameter
-  count, its ``model_type`` and its transformers config.
+  (``weights``), a fingerprint of its weights (``rvaf_model.encoders.sam2_weights.fingerprint``),
+  its parameter count, its ``model_type`` and its transformers config.
 
 Loading builds the model on base weights read from disk (``config.sam2.weights``, which
 ``rvaf eval --encoder-weights`` may override), refuses them when their fingerprint is not the
@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from safetensors.torch import save_file
 
-from rvaf_model.checkpoint import (
+from rvaf_model.checkpoint.directory import (
     CheckpointError,
     apply_weights,
     read_checkpoint_json,

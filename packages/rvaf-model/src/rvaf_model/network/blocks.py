@@ -15,7 +15,7 @@ from torch import nn
 
 from ampattention import AmpAttention
 from rvaf_model.config import AttentionVariant
-from rvaf_model.reference_paths import use_reference
+from rvaf_model.network.reference_paths import use_reference
 
 
 class _GatedGelu(torch.autograd.Function):

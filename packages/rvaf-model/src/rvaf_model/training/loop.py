@@ -37,8 +37,7 @@ from tqdm import tqdm
 from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.dataset import Dataset
 from rvaf_core.output_paths import UnwritablePathError, check_creatable_directory
-from rvaf_model.augmentation import augment
-from rvaf_model.checkpoint import (
+from rvaf_model.checkpoint.directory import (
     CONFIG_FILE,
     CheckpointError,
     TrainingState,
@@ -52,11 +51,12 @@ from rvaf_model.checkpoint import (
     verify_checkpoint,
 )
 from rvaf_model.config import RVAFConfig
-from rvaf_model.model import RVAFModel
-from rvaf_model.schedule import learning_rate_factor
-from rvaf_model.targets import quaternion_to_bins
-from rvaf_model.text_encoder import make_text_encoder
-from rvaf_model.training_data import Sample, collate, load_samples
+from rvaf_model.encoders.text_encoder import make_text_encoder
+from rvaf_model.network.model import RVAFModel
+from rvaf_model.network.targets import quaternion_to_bins
+from rvaf_model.training.augmentation import augment
+from rvaf_model.training.data import Sample, collate, load_samples
+from rvaf_model.training.schedule import learning_rate_factor
 
 logger = logging.getLogger(__name__)
 CHECKPOINT_DIR = "checkpoint"

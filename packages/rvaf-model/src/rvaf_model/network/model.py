@@ -22,15 +22,15 @@ from einops import rearrange
 from torch import nn
 
 import ampattention
-from rvaf_model.action_head import ActionHead, ActionLogits
-from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig
-from rvaf_model.heatmap_point import cube_grid, heatmap_scores
-from rvaf_model.losses import rotation_loss, translation_loss
-from rvaf_model.renderer import RGB, VirtualViewRenderer
-from rvaf_model.sam2_encoder import Sam2Features, Sam2ImageEncoder
-from rvaf_model.stage_network import StageNetwork
-from rvaf_model.targets import gaussian_heatmaps
+from rvaf_model.encoders.sam2_encoder import Sam2Features, Sam2ImageEncoder
+from rvaf_model.geometry.renderer import RGB, VirtualViewRenderer
+from rvaf_model.network.action_head import ActionHead, ActionLogits
+from rvaf_model.network.batch import Batch
+from rvaf_model.network.heatmap_point import cube_grid, heatmap_scores
+from rvaf_model.network.losses import rotation_loss, translation_loss
+from rvaf_model.network.stage_network import StageNetwork
+from rvaf_model.network.targets import gaussian_heatmaps
 
 
 @dataclass

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from rvaf_model.reference_paths import use_reference
+from rvaf_model.network.reference_paths import use_reference
 
 
 def convex_upsample(values: torch.Tensor, mask_logits: torch.Tensor, ratio: int) -> torch.Tensor:

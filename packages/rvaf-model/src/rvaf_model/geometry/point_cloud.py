@@ -2,7 +2,7 @@
 
 RVT-2 (NVlabs/RVT, reference notes §3) back-projects every camera into the world frame, crops
 the cloud to the scene bounds and maps the bounds onto the cube [-1, 1]³, where the virtual
-views are rendered (``rvaf_model.renderer``). This module does the same for an
+views are rendered (``rvaf_model.geometry.renderer``). This module does the same for an
 ``rvaf_core.Observation`` with any number of cameras, of any names (one camera works too).
 
 The map is per axis: p_cube = 2·(p − min)/(max − min) − 1. RVT's RLBench bounds are 1 m on

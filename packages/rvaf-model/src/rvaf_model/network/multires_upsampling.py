@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from rvaf_model.upsampling import ConvexUpsampleHead
+from rvaf_model.network.upsampling import ConvexUpsampleHead
 
 
 class ChannelLayerNorm(nn.Module):

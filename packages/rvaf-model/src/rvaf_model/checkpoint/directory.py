@@ -19,7 +19,7 @@ a ``CheckpointError`` whose message names the file and the problem.
 
 RVAF++ (``config.sam2`` set) writes ``adapter.safetensors`` + ``base_encoder.json`` in place of
 ``model.safetensors``: the LoRA and RVAF weights without SAM2's frozen base
-(``adapter_checkpoint.py``).
+(``adapter.py``).
 """
 
 from __future__ import annotations
@@ -211,7 +211,7 @@ def load_config(directory: Path) -> RVAFConfig:
 
 def _adapter_checkpoint():
     # Imported at use: adapter_checkpoint imports CheckpointError from this module.
-    from rvaf_model import adapter_checkpoint
+    from rvaf_model.checkpoint import adapter as adapter_checkpoint
 
     return adapter_checkpoint
 

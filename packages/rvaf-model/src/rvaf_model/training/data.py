@@ -1,9 +1,9 @@
 """Training samples from a dataset: point clouds, instructions and targets, kept in memory.
 
 Each sample is (observation at the previous keyframe → target keyframe action), as the dataset
-format defines. Point clouds are fused and cropped once (``point_cloud.fuse_observation``) and
-subsampled to ``max_points`` with a generator seeded by the sample's position, so a dataset
-always gives the same samples.
+format defines. Point clouds are fused and cropped once
+(``geometry.point_cloud.fuse_observation``) and subsampled to ``max_points`` with a generator
+seeded by the sample's position, so a dataset always gives the same samples.
 
 The model's cube is the config's ``scene_bounds``: a dataset recorded with other bounds is
 refused (its points would be cropped and its targets mapped to a cube they were not recorded
@@ -25,15 +25,15 @@ from tqdm import tqdm
 from rvaf_core.dataset import Dataset, DatasetError
 from rvaf_core.dataset_format import DATASET_JSON, EPISODES_DIR, episode_dir_name
 from rvaf_core.types import KeyframeAction, Observation
-from rvaf_model.batch import Batch
 from rvaf_model.config import RVAFConfig
-from rvaf_model.point_cloud import (
+from rvaf_model.encoders.text_encoder import TextEncoder
+from rvaf_model.geometry.point_cloud import (
     base_to_cube,
     cloud_to_cube,
     fuse_observation_base,
     pad_point_clouds,
 )
-from rvaf_model.text_encoder import TextEncoder
+from rvaf_model.network.batch import Batch
 
 logger = logging.getLogger(__name__)
 GRIPPER_MAX_OPENING = 0.085  # metres: normalises the opening in the proprioception

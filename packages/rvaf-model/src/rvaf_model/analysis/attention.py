@@ -39,8 +39,8 @@ from einops import rearrange, reduce
 
 from ampattention import AmpAttention
 from rvaf_core.atomic_files import write_bytes_atomic
-from rvaf_model.model import RVAFModel
-from rvaf_model.renderer import DEPTH, EMPTY_DEPTH, RGB, VirtualViewRenderer
+from rvaf_model.geometry.renderer import DEPTH, EMPTY_DEPTH, RGB, VirtualViewRenderer
+from rvaf_model.network.model import RVAFModel
 
 logger = logging.getLogger(__name__)
 

@@ -18,13 +18,13 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from rvaf_model.blocks import BlockStack
 from rvaf_model.config import RVAFConfig
-from rvaf_model.multires_upsampling import MultiResolutionUpsampleHead
-from rvaf_model.reference_paths import use_reference
-from rvaf_model.sam2_encoder import Sam2Features
-from rvaf_model.upsampling import ConvexUpsampleHead
-from rvaf_model.visual_fusion import VisualTokenFusion
+from rvaf_model.encoders.sam2_encoder import Sam2Features
+from rvaf_model.network.blocks import BlockStack
+from rvaf_model.network.multires_upsampling import MultiResolutionUpsampleHead
+from rvaf_model.network.reference_paths import use_reference
+from rvaf_model.network.upsampling import ConvexUpsampleHead
+from rvaf_model.network.visual_fusion import VisualTokenFusion
 
 RENDER_CHANNELS = 10  # RGB 3, xyz 3, depth 1, pixel location 3 (RVT-2)
 GEOMETRY = slice(3, 10)  # RVAF++: the channels after RGB, which SAM2 does not see

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from rvaf_model.text_encoder import _load_frozen_weights
+from rvaf_model.encoders.text_encoder import _load_frozen_weights
 
 if TYPE_CHECKING:
     from transformers import Sam2VisionConfig, Sam2VisionModel
