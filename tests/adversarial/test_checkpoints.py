@@ -21,12 +21,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from rvaf_model.checkpoint.directory import (
-    CheckpointError,
-    load_config,
-    load_weights,
-    save_checkpoint,
-)
+from rvaf_model.checkpoint.directory import load_config, load_weights, save_checkpoint
+from rvaf_model.checkpoint.files import CheckpointError
 from rvaf_model.config import tiny
 from rvaf_model.network.model import RVAFModel
 from rvaf_model.training.loop import TrainOptions, train
@@ -108,7 +104,8 @@ def test_a_crash_between_the_renames_resumes_from_the_new_checkpoint(
 def test_a_crash_at_every_rename_of_a_save_keeps_a_whole_checkpoint(
     run: Path, monkeypatch: pytest.MonkeyPatch, k: int
 ) -> None:
-    from rvaf_model.checkpoint.directory import load_training_state, recover_checkpoint
+    from rvaf_model.checkpoint.directory import recover_checkpoint
+    from rvaf_model.checkpoint.training_state import load_training_state
 
     checkpoint = run / "checkpoint"
     model = RVAFModel(CONFIG, TEXT_DIM)

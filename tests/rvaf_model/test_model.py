@@ -10,12 +10,8 @@ import pytest
 import torch
 
 from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, quat_to_matrix
-from rvaf_model.checkpoint.directory import (
-    CheckpointError,
-    load_config,
-    load_weights,
-    save_checkpoint,
-)
+from rvaf_model.checkpoint.directory import load_config, load_weights, save_checkpoint
+from rvaf_model.checkpoint.files import CheckpointError
 from rvaf_model.config import paper, preset, quickstart, tiny
 from rvaf_model.geometry.renderer import VirtualViewRenderer
 from rvaf_model.network.heatmap_point import cube_grid, heatmap_scores

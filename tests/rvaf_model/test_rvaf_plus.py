@@ -19,13 +19,8 @@ import pytest
 import torch
 
 from rvaf_model.checkpoint.adapter import ADAPTER_FILE, BASE_ENCODER_FILE, frozen_base_names
-from rvaf_model.checkpoint.directory import (
-    MODEL_FILE,
-    CheckpointError,
-    load_config,
-    load_weights,
-    save_checkpoint,
-)
+from rvaf_model.checkpoint.directory import load_config, load_weights, save_checkpoint
+from rvaf_model.checkpoint.files import MODEL_FILE, CheckpointError
 from rvaf_model.config import RVAFConfig, Sam2Settings, paper_plus, quickstart_plus, tiny, tiny_plus
 from rvaf_model.encoders.sam2_weights import (
     Sam2WeightsError,

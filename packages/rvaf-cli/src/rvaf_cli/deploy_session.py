@@ -187,7 +187,7 @@ def run_deploy_session(
     policy_label = "scripted expert (privileged simulator state, not a learned policy)"
     policy = None
     if request.checkpoint is not None:
-        from rvaf_model.checkpoint.directory import CheckpointError
+        from rvaf_model.checkpoint.files import CheckpointError
         from rvaf_model.policy import RVAFPolicy
 
         try:

@@ -31,12 +31,8 @@ This file sits above them all and nothing inside ``rvaf_model`` imports it.
 
 import importlib.metadata
 
-from rvaf_model.checkpoint.directory import (
-    CheckpointError,
-    load_config,
-    load_weights,
-    save_checkpoint,
-)
+from rvaf_model.checkpoint.directory import load_config, load_weights, save_checkpoint
+from rvaf_model.checkpoint.files import CheckpointError
 from rvaf_model.config import RVAFConfig, Sam2Settings, preset
 from rvaf_model.network.model import RVAFModel
 from rvaf_model.policy import RVAFPolicy

@@ -13,13 +13,9 @@ import numpy as np
 import torch
 
 from rvaf_core.types import KeyframeAction, Observation
-from rvaf_model.checkpoint.directory import (
-    CheckpointError,
-    load_config,
-    load_weights,
-    training_cameras,
-    verify_checkpoint,
-)
+from rvaf_model.checkpoint.directory import load_config, load_weights, verify_checkpoint
+from rvaf_model.checkpoint.files import CheckpointError
+from rvaf_model.checkpoint.training_state import training_cameras
 from rvaf_model.config import RVAFConfig
 from rvaf_model.encoders.text_encoder import TextEncoder, make_text_encoder
 from rvaf_model.geometry.point_cloud import cube_to_base, pad_point_clouds

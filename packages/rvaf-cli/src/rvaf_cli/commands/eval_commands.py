@@ -30,7 +30,8 @@ def eval_command(
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
     from rvaf_cli.errors import fail, refused
-    from rvaf_model.checkpoint.directory import CheckpointError, training_cameras
+    from rvaf_model.checkpoint.files import CheckpointError
+    from rvaf_model.checkpoint.training_state import training_cameras
     from rvaf_model.encoders.sam2_weights import Sam2WeightsError
     from rvaf_model.policy import RVAFPolicy
     from rvaf_model.training.loop import (

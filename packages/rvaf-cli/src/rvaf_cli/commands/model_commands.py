@@ -49,7 +49,7 @@ def train_command(
 
     from rvaf_cli.errors import fail, refused
     from rvaf_core.dataset import DatasetError
-    from rvaf_model.checkpoint.directory import CheckpointError
+    from rvaf_model.checkpoint.files import CheckpointError
     from rvaf_model.config import preset as make_preset
     from rvaf_model.encoders.sam2_weights import Sam2WeightsError
     from rvaf_model.training.loop import (

@@ -209,7 +209,7 @@ def serve_command(
         bridge = BridgeConfig(listen=endpoints, config_file=zenoh_config)
     if not checkpoint.is_dir():
         fail(f"--checkpoint {checkpoint}: no such checkpoint directory")
-    from rvaf_model.checkpoint.directory import CheckpointError
+    from rvaf_model.checkpoint.files import CheckpointError
     from rvaf_model.policy import RVAFPolicy
     from rvaf_robot.bridge.policy_service import PolicyServer
     from rvaf_robot.bridge.session import open_session

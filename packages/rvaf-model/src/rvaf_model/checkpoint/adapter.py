@@ -24,7 +24,7 @@ from typing import Any
 import torch
 from safetensors.torch import save_file
 
-from rvaf_model.checkpoint.directory import (
+from rvaf_model.checkpoint.files import (
     CheckpointError,
     apply_weights,
     read_checkpoint_json,

@@ -38,18 +38,15 @@ from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.dataset import Dataset
 from rvaf_core.output_paths import UnwritablePathError, check_creatable_directory
 from rvaf_model.checkpoint.directory import (
-    CONFIG_FILE,
-    CheckpointError,
-    TrainingState,
     load_config,
-    load_optimizer,
-    load_training_state,
     load_weights,
     recover_checkpoint,
-    restore_rng,
     save_checkpoint,
     verify_checkpoint,
 )
+from rvaf_model.checkpoint.files import CONFIG_FILE, CheckpointError
+from rvaf_model.checkpoint.optimizer_state import load_optimizer
+from rvaf_model.checkpoint.training_state import TrainingState, load_training_state, restore_rng
 from rvaf_model.config import RVAFConfig
 from rvaf_model.encoders.text_encoder import make_text_encoder
 from rvaf_model.network.model import RVAFModel
