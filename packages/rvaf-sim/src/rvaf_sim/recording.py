@@ -20,7 +20,8 @@ from rvaf_core.keyframe_merging import repeated_keyframe_runs
 from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.expert import ExpertRun, run_expert
-from rvaf_sim.simulation import SimConfig, Simulation, TickState
+from rvaf_sim.simulation import SimConfig, Simulation
+from rvaf_sim.tick_state import TickState
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from rvaf_sim.rendering import MultiCameraRenderer
 from rvaf_sim.scene import TOOL_SITE, build_scene_spec
 from rvaf_sim.tasks.base import Task
 from rvaf_sim.tasks.registry import get_task
+from rvaf_sim.tick_state import TickState
 
 GRIPPER_OPEN_WIDTH = 0.085  # metres between the pads, fully open
 GRIPPER_ACTUATOR = "gripper"
@@ -75,18 +76,6 @@ class ExecutionResult:
     orientation_error: float  # radians, at the end
     collided: bool  # the arm touched the scene although the action forbade contact
     reason: str = ""  # why it was not reached ("" when reached)
-
-
-@dataclass(frozen=True)
-class TickState:
-    """The state after one control tick, as the recorder sees it."""
-
-    time: float  # simulated seconds since the episode started
-    qpos: np.ndarray  # full MuJoCo qpos (to re-render the frame later)
-    qvel: np.ndarray  # full MuJoCo qvel
-    joint_velocities: np.ndarray  # (6,) arm joint velocities, rad/s
-    gripper_open: bool  # the gripper command (1 = open)
-    ignore_collisions: bool  # the flag of the action being executed
 
 
 @cache

@@ -27,7 +27,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -40,13 +39,9 @@ from rvaf_robot.calibration.errors import (
     CalibrationRejectedError,
     TooFewViewsError,
 )
+from rvaf_robot.calibration.modes import EYE_IN_HAND, EYE_TO_HAND
+from rvaf_robot.calibration.result import CameraCalibration
 
-if TYPE_CHECKING:
-    from rvaf_robot.calibration.result import CameraCalibration
-
-EYE_TO_HAND = "eye_to_hand"
-EYE_IN_HAND = "eye_in_hand"
-MODES = (EYE_TO_HAND, EYE_IN_HAND)
 MIN_VIEWS = 5
 MAX_RMS_PX = 1.0  # pixels: refuse a calibration whose corners reproject worse than this (RMS)
 MIN_ROTATION_DEGREES = 5.0  # spread of the arm's rotations about their second axis (below)
@@ -97,8 +92,6 @@ class HandEyeResult:
 
     def to_calibration(self, camera: str, *, created: float | None = None) -> CameraCalibration:
         """The result as a ``CameraCalibration`` (the file format) for camera ``camera``."""
-        from rvaf_robot.calibration.result import CameraCalibration
-
         return CameraCalibration(
             camera=camera,
             width=self.image_size[0],

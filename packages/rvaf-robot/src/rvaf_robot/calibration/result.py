@@ -44,7 +44,7 @@ from rvaf_core.cameras import CameraParams
 from rvaf_core.geometry import is_rotation
 from rvaf_robot.calibration.board import Checkerboard
 from rvaf_robot.calibration.errors import CalibrationError, CalibrationFileError
-from rvaf_robot.calibration.hand_eye import EYE_IN_HAND, EYE_TO_HAND, MODES
+from rvaf_robot.calibration.modes import EYE_IN_HAND, EYE_TO_HAND, MODES
 
 FORMAT_NAME = "rvaf-camera-calibration"
 FORMAT_VERSION = 1

@@ -1,24 +1,43 @@
 """What a task is: a scene addition, an instruction, a success check and a scripted expert.
 
 One task = one Python file under ``rvaf_sim/tasks/suite/`` that subclasses :class:`Task` and is
-decorated with ``@register_task``. A task instance is one episode's layout: the constructor
-draws everything random (positions, colours, distractors) from the episode's generator, so the
-same seed and variation always give the same scene and the same demonstration.
+decorated with ``@register_task`` (``tasks.registration``). A task instance is one episode's
+layout: the constructor draws everything random (positions, colours, distractors) from the
+episode's generator, so the same seed and variation always give the same scene and the same
+demonstration.
+
+A task sees the running episode through :class:`TaskSimulation`, the few reads (and the one
+subscription) its success check and expert need; ``rvaf_sim.simulation.Simulation`` provides
+them. Tasks never import the simulation, so the simulation can load tasks by name.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
-from typing import TYPE_CHECKING, ClassVar
+from collections.abc import Callable, Iterator
+from typing import ClassVar, Protocol
 
 import mujoco
 import numpy as np
 
 from rvaf_core.types import KeyframeAction
+from rvaf_sim.tick_state import TickState
 
-if TYPE_CHECKING:
-    from rvaf_sim.simulation import Simulation
+
+class TaskSimulation(Protocol):
+    """What a task reads of the episode it runs in (poses are 4×4 in the base frame)."""
+
+    model: mujoco.MjModel  # the compiled scene, with the task's own objects
+
+    def tool_pose(self) -> np.ndarray: ...
+
+    def body_pose(self, name: str) -> np.ndarray: ...
+
+    def joint_value(self, name: str) -> float: ...  # radians or metres
+
+    def gripper_holds(self, body_name: str) -> bool: ...
+
+    def add_tick_listener(self, listener: Callable[[TickState], None]) -> None: ...
 
 
 class Task(ABC):
@@ -46,14 +65,14 @@ class Task(ABC):
         """Add this episode's objects to the scene (the robot and table are already there)."""
 
     @abstractmethod
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         """Whether the task is done in the simulation's current state."""
 
     @abstractmethod
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         """The scripted demonstration: keyframe actions, computed from the live state."""
 
-    def on_reset(self, sim: Simulation) -> None:
+    def on_reset(self, sim: TaskSimulation) -> None:
         """Called once when the episode's simulation is ready (the arm at home, objects at
         rest): a task whose success depends on history subscribes to ``sim.add_tick_listener``
         here, so that it watches every policy, not only its expert."""

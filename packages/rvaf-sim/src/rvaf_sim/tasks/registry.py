@@ -1,14 +1,10 @@
-"""Tasks registered by name (as dm_control's suite does), loaded by name."""
+"""Tasks loaded by name: every built-in task of ``rvaf_sim.tasks.suite``, registered on import."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, TypeVar
-
-if TYPE_CHECKING:
-    from rvaf_sim.tasks.base import Task
-
-_REGISTRY: dict[str, type[Task]] = {}
-T = TypeVar("T", bound="type[Task]")
+import rvaf_sim.tasks.suite  # noqa: F401  (importing the suite registers every built-in task)
+from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.registration import REGISTERED
 
 
 class UnknownTaskError(KeyError):
@@ -18,32 +14,16 @@ class UnknownTaskError(KeyError):
         return str(self.args[0])
 
 
-def register_task(cls: T) -> T:
-    """Class decorator: make a ``Task`` subclass loadable by its ``name``."""
-    name = cls.name
-    if not name or name in _REGISTRY:
-        raise ValueError(f"task name {name!r} is empty or registered twice")
-    _REGISTRY[name] = cls
-    return cls
-
-
-def _load_builtin_tasks() -> None:
-    # Importing the package registers every built-in task through its decorator.
-    import rvaf_sim.tasks.suite  # noqa: F401
-
-
 def get_task(name: str) -> type[Task]:
     """The task class registered under ``name``."""
-    _load_builtin_tasks()
     try:
-        return _REGISTRY[name]
+        return REGISTERED[name]
     except KeyError:
         raise UnknownTaskError(
-            f"unknown task {name!r}; registered tasks: {', '.join(sorted(_REGISTRY))}"
+            f"unknown task {name!r}; registered tasks: {', '.join(sorted(REGISTERED))}"
         ) from None
 
 
 def task_names() -> list[str]:
     """Every registered task name, sorted."""
-    _load_builtin_tasks()
-    return sorted(_REGISTRY)
+    return sorted(REGISTERED)

@@ -24,10 +24,9 @@ from rvaf_core.geometry import (
 )
 from rvaf_core.types import KeyframeAction
 from rvaf_sim.colours import rgba
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import top_down_action, yaw_quat_wxyz
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 # Well separated colours, so that each peg is named unambiguously.
 PEG_COLOURS = ("red", "lime", "blue", "yellow", "cyan", "magenta", "orange", "purple", "white")
@@ -156,14 +155,14 @@ class InsertOntoSquarePeg(Task):
                 condim=4,
             )
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         peg = sim.body_pose("peg")
         ring_in_peg = invert_transform(peg) @ sim.body_pose("ring")[:, 3]
         inside = bool(np.all(np.abs(ring_in_peg[:2]) <= PEG_HALF))
         below_top = bool(ring_in_peg[2] < PEG_HEIGHT / 2)
         return inside and below_top and not sim.gripper_holds("ring")
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         ring = sim.body_pose("ring")
         handle = ring[:3, :3] @ np.array([GRASP_OFFSET, 0.0, 0.0])
         grasp = np.array([*(ring[:2, 3] + handle[:2]), GRASP_HEIGHT])
@@ -205,7 +204,7 @@ def _yaw(pose: np.ndarray) -> float:
 
 
 def _ring_goal(
-    sim: Simulation, centre: np.ndarray, yaw: float, *, gripper_open: bool
+    sim: TaskSimulation, centre: np.ndarray, yaw: float, *, gripper_open: bool
 ) -> KeyframeAction:
     """The tool pose that puts the ring, as it hangs in the fingers now, level at ``centre``.
 

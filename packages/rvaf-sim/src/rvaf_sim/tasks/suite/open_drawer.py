@@ -16,10 +16,9 @@ import numpy as np
 
 from rvaf_core.geometry import matrix_to_quat
 from rvaf_core.types import KeyframeAction
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import yaw_quat_wxyz
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 DRAWERS = ("bottom", "middle", "top")  # index = bay, counted from the floor
 TRAVEL = 0.22  # metres: the slide joint's range
@@ -132,10 +131,10 @@ class OpenDrawer(Task):
         # The slide joint keeps the drawer in its bay; shell contacts would only add friction.
         spec.add_exclude(bodyname1="cabinet", bodyname2=f"drawer_{label}")
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         return bool(sim.joint_value(f"drawer_{self.drawer}_slide") > OPEN_THRESHOLD)
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         pose = sim.body_pose(f"drawer_{self.drawer}")
         into = pose[:3, 0]  # cabinet +x: into the cabinet, against the pull
         handle = pose[:3, 3] + (FRONT_X - HANDLE_STANDOFF + GRASP_DEPTH) * into

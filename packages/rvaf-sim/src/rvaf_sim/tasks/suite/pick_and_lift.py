@@ -13,10 +13,9 @@ import numpy as np
 
 from rvaf_core.types import KeyframeAction
 from rvaf_sim.colours import COLOUR_NAMES, rgba
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import add_box, grasp_yaw, sample_positions, top_down_action
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 BLOCK_HALF = 0.025  # metres: 5 cm blocks
 LIFT_HEIGHT = 0.15  # metres above the table for success
@@ -50,11 +49,11 @@ class PickAndLift(Task):
             position = (*self.xy[index], BLOCK_HALF)
             add_box(spec, name, position, (BLOCK_HALF,) * 3, rgba(colour), yaw=self.yaws[index])
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         height = sim.body_pose("block")[2, 3] - BLOCK_HALF
         return bool(height >= LIFT_HEIGHT and sim.gripper_holds("block"))
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         pose = sim.body_pose("block")
         centre = pose[:3, 3]
         yaw = grasp_yaw(float(np.arctan2(pose[1, 0], pose[0, 0])))

@@ -20,10 +20,10 @@ import numpy as np
 
 from rvaf_core.types import KeyframeAction
 from rvaf_sim.colours import rgba
-from rvaf_sim.simulation import Simulation, TickState
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import sample_positions, top_down_action
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
+from rvaf_sim.tick_state import TickState
 
 PALETTE = ("red", "green", "blue", "yellow", "cyan", "magenta")
 BUTTON_COUNT = 3
@@ -106,7 +106,7 @@ class PushButtons(Task):
                 mass=0.02,
             )
 
-    def on_reset(self, sim: Simulation) -> None:
+    def on_reset(self, sim: TaskSimulation) -> None:
         addresses = [sim.model.joint(_joint(i)).qposadr[0] for i in range(BUTTON_COUNT)]
         down = [False] * BUTTON_COUNT
 
@@ -122,11 +122,11 @@ class PushButtons(Task):
         self.presses.clear()
         sim.add_tick_listener(watch)
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         pressed = [self.colours[i] for i in self.presses[: len(self.sequence)]]
         return tuple(pressed) == self.sequence
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         up = np.array([0.0, 0.0, 1.0])
         for step, colour in enumerate(self.sequence):
             cap = sim.body_pose(f"button_{self.colours.index(colour)}")[:3, 3]

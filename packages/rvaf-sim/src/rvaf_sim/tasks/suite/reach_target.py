@@ -12,10 +12,9 @@ import numpy as np
 
 from rvaf_core.types import KeyframeAction
 from rvaf_sim.colours import COLOUR_NAMES, rgba
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import sample_positions, top_down_action
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 SUCCESS_RADIUS = 0.03  # metres between the tool centre and the target's centre
 
@@ -53,11 +52,11 @@ class ReachTarget(Task):
                 conaffinity=0,
             )
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         distance = np.linalg.norm(sim.tool_pose()[:3, 3] - sim.body_pose("target")[:3, 3])
         return bool(distance <= SUCCESS_RADIUS)
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         yield top_down_action(
             sim.body_pose("target")[:3, 3], gripper_open=True, ignore_collisions=True
         )

@@ -16,10 +16,9 @@ import numpy as np
 
 from rvaf_core.types import KeyframeAction
 from rvaf_sim.colours import rgba
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import add_box, top_down_action, yaw_quat_wxyz
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 TARGET_COLOURS = ("red", "green", "blue", "yellow")
 BLOCK_HALF = 0.025  # metres: a 5 cm cube
@@ -85,13 +84,13 @@ class SlideBlockToTarget(Task):
             spec, "block", position, (BLOCK_HALF,) * 3, [0.85, 0.85, 0.85, 1.0], yaw=self.block_yaw
         )
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         target = sim.body_pose(self._target_name())
         offset = target[:3, :3].T @ (sim.body_pose("block")[:3, 3] - target[:3, 3])
         inside = bool(np.all(np.abs(offset[:2]) <= TARGET_HALF))
         return inside and not sim.gripper_holds("block")
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         goal = sim.body_pose(self._target_name())[:2, 3]
         for push in range(2):
             block = sim.body_pose("block")[:2, 3]

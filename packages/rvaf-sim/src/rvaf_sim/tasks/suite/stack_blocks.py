@@ -26,8 +26,7 @@ from rvaf_core.geometry import (
 )
 from rvaf_core.types import KeyframeAction
 from rvaf_sim.colours import COLOUR_NAMES, rgba
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import (
     add_box,
     grasp_yaw,
@@ -35,7 +34,7 @@ from rvaf_sim.tasks.objects import (
     top_down_action,
     yaw_quat_wxyz,
 )
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 COUNTS = (2, 3)  # how many blocks to stack
 TARGET_BLOCKS = 3  # blocks of the named colour on the table
@@ -101,7 +100,7 @@ class StackBlocks(Task):
             yaw = self.yaws[index + 1]
             add_box(spec, name, position, (BLOCK_HALF,) * 3, rgba(colour), yaw=yaw, mass=0.05)
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         blocks = [sim.body_pose(name)[:3, 3] for name in self.target_names()]
         if any(sim.gripper_holds(name) for name in self.target_names()):
             return False
@@ -126,7 +125,7 @@ class StackBlocks(Task):
             below = found
         return True
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         patch = sim.body_pose("target")
         base_xy, base_yaw = patch[:2, 3], _yaw(patch)
         for level, name in enumerate(self.target_names()[: self.count]):
@@ -164,7 +163,7 @@ def _yaw(pose: np.ndarray) -> float:
 
 
 def _block_goal(
-    sim: Simulation, name: str, centre: np.ndarray, yaw: float, *, gripper_open: bool
+    sim: TaskSimulation, name: str, centre: np.ndarray, yaw: float, *, gripper_open: bool
 ) -> KeyframeAction:
     """The tool pose that puts the block, as it sits in the fingers now, level at ``centre``."""
     block_in_tool = invert_transform(sim.tool_pose()) @ sim.body_pose(name)

@@ -15,10 +15,9 @@ import mujoco
 import numpy as np
 
 from rvaf_core.types import KeyframeAction
-from rvaf_sim.simulation import Simulation
-from rvaf_sim.tasks.base import Task
+from rvaf_sim.tasks.base import Task, TaskSimulation
 from rvaf_sim.tasks.objects import top_down_action, yaw_quat_wxyz
-from rvaf_sim.tasks.registry import register_task
+from rvaf_sim.tasks.registration import register_task
 
 SIDES = ("left", "right")
 SIDE_Y = {"left": 0.1, "right": -0.1}  # metres from the tap's centre, along its y
@@ -115,11 +114,11 @@ class TurnTap(Task):
                 density=2000,
             )
 
-    def is_success(self, sim: Simulation) -> bool:
+    def is_success(self, sim: TaskSimulation) -> bool:
         # The hinge's zero is the lever's starting angle (it starts at rest there).
         return bool(abs(sim.joint_value(f"tap_{self.side}_hinge")) > TURN_THRESHOLD)
 
-    def expert(self, sim: Simulation) -> Iterator[KeyframeAction]:
+    def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         pose = sim.body_pose(f"tap_{self.side}")
         lever = pose[:3, 3] + pose[:3, 2] * LEVER_HEIGHT
         # Fingers close across the lever: a tool yaw equal to the lever's heading, folded into
