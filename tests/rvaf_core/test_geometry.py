@@ -8,6 +8,9 @@ import pinocchio
 import pytest
 
 from rvaf_core.geometry import (
+    RIGID_TOLERANCE,
+    RigidTransformError,
+    check_rigid_transform,
     euler_xyz_to_matrix,
     invert_transform,
     is_rotation,
@@ -88,3 +91,72 @@ def test_transforms_invert_and_apply() -> None:
 def test_zero_quaternion_is_rejected() -> None:
     with pytest.raises(ValueError, match="non-zero"):
         normalize_quat(np.zeros(4))
+
+
+def _rigid_example() -> np.ndarray:
+    return pose_to_transform(np.array([0.1, -0.2, 0.3]), QUATS[0])
+
+
+def test_check_rigid_transform_returns_a_rigid_matrix_as_float64() -> None:
+    T = _rigid_example()
+    checked = check_rigid_transform(T.tolist(), "T_base_cam")
+    assert checked.dtype == np.float64
+    np.testing.assert_array_equal(checked, T)
+    # Within the tolerance (a matrix written with 6 significant digits) is still rigid.
+    np.testing.assert_array_equal(check_rigid_transform(np.round(T, 6), "rounded"), np.round(T, 6))
+
+
+def _scaled(T: np.ndarray) -> np.ndarray:
+    T[:3, :3] *= 1.001
+    return T
+
+
+def _reflected(T: np.ndarray) -> np.ndarray:
+    T[:3, 0] *= -1.0
+    return T
+
+
+def _with_nan(T: np.ndarray) -> np.ndarray:
+    T[0, 3] = np.nan
+    return T
+
+
+def _projective(T: np.ndarray) -> np.ndarray:
+    T[3, 0] = 0.01
+    return T
+
+
+@pytest.mark.parametrize(
+    ("edit", "problem"),
+    [
+        (lambda T: T[:3], r"its shape is \(3, 4\)"),
+        (lambda T: [["a"] * 4] * 4, "not an array of numbers"),
+        (_with_nan, "NaN or inf"),
+        (_scaled, r"not orthonormal \(max \|RᵀR − I\| = 2\.00e-03 > 1e-06\)"),
+        (_reflected, r"det R = -1\.000000, not \+1"),
+        (_projective, r"last row is \[0\.01, 0\.0, 0\.0, 1\.0\]"),
+    ],
+    ids=["shape", "not numbers", "non-finite", "scale", "reflection", "last row"],
+)
+def test_check_rigid_transform_names_what_and_the_problem(edit, problem: str) -> None:
+    bad = edit(_rigid_example())
+    with pytest.raises(
+        RigidTransformError, match=rf"^pose 3 must be a rigid 4×4 transform: .*{problem}"
+    ):
+        check_rigid_transform(bad, "pose 3")
+    assert issubclass(RigidTransformError, ValueError)  # callers that catch ValueError still do
+
+
+def test_one_tolerance_for_the_rotation_and_the_last_row() -> None:
+    T = _rigid_example()
+    just_inside, just_outside = T.copy(), T.copy()
+    just_inside[3, 2] = 0.9 * RIGID_TOLERANCE
+    just_outside[3, 2] = 1.1 * RIGID_TOLERANCE
+    check_rigid_transform(just_inside, "inside")
+    with pytest.raises(RigidTransformError, match="last row"):
+        check_rigid_transform(just_outside, "outside")
+    R = quat_to_matrix(QUATS[1])
+    # Scaling R by (1 + ε) moves RᵀR by about 2ε and det R by about 3ε.
+    assert is_rotation(R * (1 + 0.3 * RIGID_TOLERANCE))
+    assert not is_rotation(R * (1 + 0.6 * RIGID_TOLERANCE))
+    assert not is_rotation(np.full((3, 3), np.nan))

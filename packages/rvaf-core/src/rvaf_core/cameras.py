@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rvaf_core.geometry import invert_transform, is_rotation, transform_points
+from rvaf_core.geometry import check_rigid_transform, invert_transform, transform_points
 
 
 class DepthError(ValueError):
@@ -48,15 +48,7 @@ class CameraParams:
                 f"camera {self.name!r}: intrinsics need fx, fy > 0 and a last row "
                 f"(0, 0, 1), got {K.tolist()}"
             )
-        if (
-            T.shape != (4, 4)
-            or not is_rotation(T[:3, :3], atol=1e-5)
-            or not np.allclose(T[3], [0, 0, 0, 1])
-        ):
-            raise ValueError(
-                f"camera {self.name!r}: extrinsics must be a rigid (4, 4) transform, "
-                f"got {T.tolist()}"
-            )
+        T = check_rigid_transform(self.extrinsics, f"camera {self.name!r}: extrinsics")
         object.__setattr__(self, "intrinsics", K)
         object.__setattr__(self, "extrinsics", T)
 

@@ -138,11 +138,53 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
-def is_rotation(R: np.ndarray, atol: float = 1e-6) -> bool:
-    """Whether R is orthonormal with determinant +1."""
+# Tolerance of every rigid-transform check in RVAF, on each entry of RᵀR − I, on det R − 1 and
+# on the last row: a float32 round trip (errors near 1e-7) passes, a 0.0001 % scale or shear
+# does not. Everything RVAF itself writes (poses, extrinsics, calibrations) is float64.
+RIGID_TOLERANCE = 1e-6
+
+
+class RigidTransformError(ValueError):
+    """A matrix that is not a rigid 4×4 transform; the message names it and what is wrong."""
+
+
+def _rotation_problem(R: np.ndarray, atol: float) -> str | None:
+    orthonormality = float(np.abs(R.T @ R - np.eye(3)).max())
+    if not orthonormality <= atol:
+        return f"its rotation is not orthonormal (max |RᵀR − I| = {orthonormality:.2e} > {atol:.0e})"
+    det = float(np.linalg.det(R))
+    if not abs(det - 1.0) <= atol:
+        return f"its rotation has det R = {det:.6f}, not +1 (a reflection)"
+    return None
+
+
+def is_rotation(R: np.ndarray, atol: float = RIGID_TOLERANCE) -> bool:
+    """Whether R is a finite 3×3 orthonormal matrix with determinant +1."""
     R = np.asarray(R, dtype=np.float64)
-    return (
-        R.shape == (3, 3)
-        and bool(np.allclose(R.T @ R, np.eye(3), atol=atol))
-        and abs(np.linalg.det(R) - 1.0) < atol
-    )
+    return R.shape == (3, 3) and bool(np.all(np.isfinite(R))) and not _rotation_problem(R, atol)
+
+
+def check_rigid_transform(matrix: object, what: str) -> np.ndarray:
+    """``matrix`` as a float64 4×4 array, once it is a rigid transform within ``RIGID_TOLERANCE``.
+
+    Raises ``RigidTransformError`` ("<what> must be a rigid 4×4 transform: <problem>") when it is
+    not an array of numbers, not 4×4, not finite, its rotation is not orthonormal or has det −1,
+    or its last row is not (0, 0, 0, 1).
+    """
+    try:
+        T = np.asarray(matrix, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise RigidTransformError(
+            f"{what} must be a rigid 4×4 transform: it is not an array of numbers"
+        ) from None
+    if T.shape != (4, 4):
+        problem = f"its shape is {T.shape}"
+    elif not np.all(np.isfinite(T)):
+        problem = "it holds NaN or inf"
+    else:
+        problem = _rotation_problem(T[:3, :3], RIGID_TOLERANCE)
+        if problem is None and not np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() <= RIGID_TOLERANCE:
+            problem = f"its last row is {T[3].tolist()}, not [0, 0, 0, 1]"
+    if problem is not None:
+        raise RigidTransformError(f"{what} must be a rigid 4×4 transform: {problem}")
+    return T

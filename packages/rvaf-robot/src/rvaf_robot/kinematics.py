@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import placo
 
-from rvaf_core.geometry import is_rotation, matrix_to_quat
+from rvaf_core.geometry import check_rigid_transform, matrix_to_quat
 from rvaf_robot.assets import robot_description_path
 from rvaf_robot.errors import UnreachablePoseError
 from rvaf_robot.trajectory import JointLimits
@@ -384,12 +384,4 @@ class ArmKinematics:
 
     @staticmethod
     def _check_pose(T: np.ndarray) -> np.ndarray:
-        T = np.asarray(T, dtype=np.float64)
-        if (
-            T.shape != (4, 4)
-            or not np.all(np.isfinite(T))
-            or not is_rotation(T[:3, :3], atol=1e-6)
-            or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0])
-        ):
-            raise ValueError(f"target pose must be a rigid 4×4 transform, got {T!r}")
-        return T
+        return check_rigid_transform(T, "target pose")

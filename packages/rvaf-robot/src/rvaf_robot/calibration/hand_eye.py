@@ -31,7 +31,12 @@ from itertools import combinations
 import cv2
 import numpy as np
 
-from rvaf_core.geometry import invert_transform, is_rotation, make_transform
+from rvaf_core.geometry import (
+    RigidTransformError,
+    check_rigid_transform,
+    invert_transform,
+    make_transform,
+)
 from rvaf_robot.calibration.board import Checkerboard
 from rvaf_robot.calibration.detection import detect_board
 from rvaf_robot.calibration.errors import (
@@ -194,15 +199,10 @@ def rotation_spread_degrees(poses: Sequence[np.ndarray]) -> float:
 
 
 def _rigid(T: np.ndarray, what: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if (
-        T.shape != (4, 4)
-        or not np.all(np.isfinite(T))
-        or not is_rotation(T[:3, :3], atol=1e-6)
-        or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0])
-    ):
-        raise CalibrationError(f"{what} must be a rigid 4×4 transform, got {T.tolist()}")
-    return T
+    try:
+        return check_rigid_transform(T, what)
+    except RigidTransformError as error:
+        raise CalibrationError(str(error)) from None
 
 
 def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:

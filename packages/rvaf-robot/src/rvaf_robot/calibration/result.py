@@ -41,14 +41,13 @@ import numpy as np
 
 from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.cameras import CameraParams
-from rvaf_core.geometry import is_rotation
+from rvaf_core.geometry import RigidTransformError, check_rigid_transform
 from rvaf_robot.calibration.board import Checkerboard
 from rvaf_robot.calibration.errors import CalibrationError, CalibrationFileError
 from rvaf_robot.calibration.modes import EYE_IN_HAND, EYE_TO_HAND, MODES
 
 FORMAT_NAME = "rvaf-camera-calibration"
 FORMAT_VERSION = 1
-RIGID_TOLERANCE = 1e-6
 # JSON keys of (camera_pose, board_pose) in each mode.
 POSE_KEYS = {
     EYE_TO_HAND: ("T_base_cam", "T_tool_board"),
@@ -69,15 +68,10 @@ def _matrix(value: object, shape: tuple[int, int], what: str) -> np.ndarray:
 
 
 def _rigid(value: object, what: str) -> np.ndarray:
-    T = _matrix(value, (4, 4), what)
-    if not is_rotation(T[:3, :3], atol=RIGID_TOLERANCE) or not np.allclose(T[3], [0, 0, 0, 1]):
-        error = np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max()
-        raise CalibrationError(
-            f"{what} is not a rigid transform: |RᵀR − I| = {error:.2e}, det R = "
-            f"{np.linalg.det(T[:3, :3]):.6f}, last row {T[3].tolist()} (want an orthonormal "
-            "rotation with det +1 and last row [0, 0, 0, 1])"
-        )
-    return T
+    try:
+        return check_rigid_transform(value, what)
+    except RigidTransformError as error:
+        raise CalibrationError(str(error)) from None
 
 
 def _number(value: object, what: str, *, minimum: float = 0.0) -> float:
