@@ -376,8 +376,11 @@ def test_a_failed_write_leaves_the_old_file(result, tmp_path, monkeypatch) -> No
         (lambda d: d.update(format="something-else"), "format must be"),
         (lambda d: d.pop("T_base_cam"), r"missing field\(s\) \['T_base_cam'\]"),
         (lambda d: d.update(mode="sideways"), "mode must be one of"),
-        (lambda d: d["T_base_cam"][0].__setitem__(0, d["T_base_cam"][0][0] * 1.05), "must be a rigid"),
-        (lambda d: d["T_base_cam"][3].__setitem__(0, 0.5), "must be a rigid"),
+        (
+            lambda d: d["T_base_cam"][0].__setitem__(0, d["T_base_cam"][0][0] * 1.05),
+            "T_base_cam must be a rigid 4×4 transform: its rotation is not orthonormal",
+        ),
+        (lambda d: d["T_base_cam"][3].__setitem__(0, 0.5), "T_base_cam .* its last row is"),
         (lambda d: d.update(T_base_cam=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]), "4×4"),
         (lambda d: d["intrinsics"][0].__setitem__(0, -1.0), "fx, fy > 0"),
         (lambda d: d.update(rms_reprojection_px=float("nan")), "rms_reprojection_px"),

@@ -151,7 +151,9 @@ class RigidTransformError(ValueError):
 def _rotation_problem(R: np.ndarray, atol: float) -> str | None:
     orthonormality = float(np.abs(R.T @ R - np.eye(3)).max())
     if not orthonormality <= atol:
-        return f"its rotation is not orthonormal (max |RᵀR − I| = {orthonormality:.2e} > {atol:.0e})"
+        return (
+            f"its rotation is not orthonormal (max |RᵀR − I| = {orthonormality:.2e} > {atol:.0e})"
+        )
     det = float(np.linalg.det(R))
     if not abs(det - 1.0) <= atol:
         return f"its rotation has det R = {det:.6f}, not +1 (a reflection)"
