@@ -13,10 +13,10 @@ from rvaf_robot.gripper import (
     DBC_NODE_ID,
     CanFrame,
     CanGripper,
+    CanGripperCommand,
     CommandCode,
     FaultCode,
     FaultReport,
-    GripperCommand,
     RvafGripperProtocol,
     SimulatedGripperDevice,
     StatusReport,
@@ -71,24 +71,24 @@ def test_dbc_value_tables_are_the_enums(db: Any) -> None:
     assert table("GripperFault", "FaultCommand") == {0: "NONE", **commands}
 
 
-def _command_cases() -> list[GripperCommand]:
+def _command_cases() -> list[CanGripperCommand]:
     cases = []
     for sequence, (position, force, speed) in itertools.product(
         (1, 255), ((0.0, 1.0, 0.001), (0.085, 250.0, 0.15), (0.0373, 42.7, 0.0333))
     ):
         cases += [
-            GripperCommand(CommandCode.MOVE, sequence, position, force, speed),
-            GripperCommand(CommandCode.OPEN, sequence, 0.0, force, speed),
-            GripperCommand(CommandCode.CLOSE, sequence, 0.0, force, speed),
+            CanGripperCommand(CommandCode.MOVE, sequence, position, force, speed),
+            CanGripperCommand(CommandCode.OPEN, sequence, 0.0, force, speed),
+            CanGripperCommand(CommandCode.CLOSE, sequence, 0.0, force, speed),
         ]
         cases += [
-            GripperCommand(code, sequence)
+            CanGripperCommand(code, sequence)
             for code in (CommandCode.STOP, CommandCode.CLEAR_FAULT, CommandCode.STATUS_REQUEST)
         ]
     return cases
 
 
-def _check_command_signals(signals: dict[str, float], command: GripperCommand) -> None:
+def _check_command_signals(signals: dict[str, float], command: CanGripperCommand) -> None:
     assert signals["CommandCode"] == int(command.code)
     assert signals["Sequence"] == command.sequence
     assert signals["TargetPosition"] == pytest.approx(command.position_m * 1000, abs=1e-6)

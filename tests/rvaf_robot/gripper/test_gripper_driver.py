@@ -14,10 +14,10 @@ import pytest
 from rvaf_robot.gripper import (
     CanFrame,
     CanGripper,
+    CanGripperCommand,
     CommandCode,
     FaultCode,
     FaultReport,
-    GripperCommand,
     GripperConnectionError,
     GripperFaultError,
     GripperStatus,
@@ -31,7 +31,7 @@ FAST = 0.15  # m/s, the top speed: the full 85 mm in 0.57 s
 WIRE = 1e-4  # the protocol's position resolution, 0.1 mm
 
 
-def _last_command(device: SimulatedGripperDevice) -> GripperCommand:
+def _last_command(device: SimulatedGripperDevice) -> CanGripperCommand:
     return device.received_commands[-1]
 
 
@@ -40,19 +40,19 @@ def _last_command(device: SimulatedGripperDevice) -> GripperCommand:
     [
         (
             lambda g: g.open(force_n=20.0, speed_m_s=0.1),
-            GripperCommand(CommandCode.OPEN, 0, 0.0, 20.0, 0.1),
+            CanGripperCommand(CommandCode.OPEN, 0, 0.0, 20.0, 0.1),
         ),
         (
             lambda g: g.close_fingers(force_n=35.5, speed_m_s=0.02),
-            GripperCommand(CommandCode.CLOSE, 0, 0.0, 35.5, 0.02),
+            CanGripperCommand(CommandCode.CLOSE, 0, 0.0, 35.5, 0.02),
         ),
         (
             lambda g: g.move_to(0.0421, 12.3, 0.0456),
-            GripperCommand(CommandCode.MOVE, 0, 0.0421, 12.3, 0.0456),
+            CanGripperCommand(CommandCode.MOVE, 0, 0.0421, 12.3, 0.0456),
         ),
-        (lambda g: g.stop(), GripperCommand(CommandCode.STOP, 0)),
-        (lambda g: g.clear_fault(), GripperCommand(CommandCode.CLEAR_FAULT, 0)),
-        (lambda g: g.status(), GripperCommand(CommandCode.STATUS_REQUEST, 0)),
+        (lambda g: g.stop(), CanGripperCommand(CommandCode.STOP, 0)),
+        (lambda g: g.clear_fault(), CanGripperCommand(CommandCode.CLEAR_FAULT, 0)),
+        (lambda g: g.status(), CanGripperCommand(CommandCode.STATUS_REQUEST, 0)),
     ],
     ids=["open", "close_fingers", "move_to", "stop", "clear_fault", "status"],
 )
@@ -60,7 +60,7 @@ def test_every_command_round_trips(
     gripper: CanGripper,
     device: SimulatedGripperDevice,
     call: Callable[[CanGripper], GripperStatus],
-    expected: GripperCommand,
+    expected: CanGripperCommand,
 ) -> None:
     before = len(device.received_commands)
     status = call(gripper)
@@ -259,7 +259,7 @@ def test_fault_raises_and_clear_fault_clears_it(
 class _ForceZeroProtocol(RvafGripperProtocol):
     """A buggy protocol plug-in: sends MOVE with a force limit of 0, which the device rejects."""
 
-    def encode_command(self, node_id: int, command: GripperCommand) -> CanFrame:
+    def encode_command(self, node_id: int, command: CanGripperCommand) -> CanFrame:
         frame = super().encode_command(node_id, command)
         if command.code is CommandCode.MOVE:
             data = bytearray(frame.data)

@@ -9,10 +9,10 @@ import pytest
 
 from rvaf_robot.gripper import (
     CanFrame,
+    CanGripperCommand,
     CommandCode,
     FaultCode,
     FaultReport,
-    GripperCommand,
     GripperProtocol,
     GripperProtocolError,
     RvafGripperProtocol,
@@ -32,15 +32,15 @@ MOTION_EDGES = [
 ]
 
 
-def _commands() -> list[GripperCommand]:
+def _commands() -> list[CanGripperCommand]:
     commands = []
     for sequence in (1, 128, 255):
         for position, force, speed in MOTION_EDGES:
-            commands.append(GripperCommand(CommandCode.MOVE, sequence, position, force, speed))
-            commands.append(GripperCommand(CommandCode.OPEN, sequence, 0.0, force, speed))
-            commands.append(GripperCommand(CommandCode.CLOSE, sequence, 0.0, force, speed))
+            commands.append(CanGripperCommand(CommandCode.MOVE, sequence, position, force, speed))
+            commands.append(CanGripperCommand(CommandCode.OPEN, sequence, 0.0, force, speed))
+            commands.append(CanGripperCommand(CommandCode.CLOSE, sequence, 0.0, force, speed))
         for code in (CommandCode.STOP, CommandCode.CLEAR_FAULT, CommandCode.STATUS_REQUEST):
-            commands.append(GripperCommand(code, sequence))
+            commands.append(CanGripperCommand(code, sequence))
     return commands
 
 
@@ -68,7 +68,7 @@ def _faults() -> list[FaultReport]:
     ]
 
 
-def _assert_same_command(decoded: GripperCommand | None, sent: GripperCommand) -> None:
+def _assert_same_command(decoded: CanGripperCommand | None, sent: CanGripperCommand) -> None:
     assert decoded is not None
     assert decoded.code is sent.code
     assert decoded.sequence == sent.sequence
@@ -89,7 +89,7 @@ def test_ids_follow_the_node_id(node: int, command_id: int, status_id: int, faul
     assert PROTOCOL.command_id(node) == command_id
     assert PROTOCOL.status_id(node) == status_id
     assert PROTOCOL.fault_id(node) == fault_id
-    frame = PROTOCOL.encode_command(node, GripperCommand(CommandCode.STOP, 1))
+    frame = PROTOCOL.encode_command(node, CanGripperCommand(CommandCode.STOP, 1))
     assert frame.arbitration_id == command_id
     assert not frame.is_extended_id
 
@@ -106,7 +106,9 @@ def test_node_id_must_be_an_int() -> None:
 
 
 def test_command_byte_layout() -> None:
-    command = GripperCommand(CommandCode.MOVE, 7, position_m=0.0425, force_n=40.0, speed_m_s=0.05)
+    command = CanGripperCommand(
+        CommandCode.MOVE, 7, position_m=0.0425, force_n=40.0, speed_m_s=0.05
+    )
     frame = PROTOCOL.encode_command(NODE, command)
     # code, 425 × 0.1 mm, 400 × 0.1 N, 500 × 0.1 mm/s, sequence; little endian
     assert frame.data == bytes([3, 0xA9, 0x01, 0x90, 0x01, 0xF4, 0x01, 7])
@@ -127,7 +129,7 @@ def test_fault_byte_layout() -> None:
 
 
 @pytest.mark.parametrize("command", _commands(), ids=repr)
-def test_command_round_trip(command: GripperCommand) -> None:
+def test_command_round_trip(command: CanGripperCommand) -> None:
     frame = PROTOCOL.encode_command(NODE, command)
     assert len(frame.data) == 8
     _assert_same_command(PROTOCOL.decode_command(NODE, frame), command)
@@ -153,7 +155,9 @@ def test_fault_round_trip_over_every_code() -> None:
 
 
 def test_wire_resolution_is_a_tenth_of_a_millimetre_and_newton() -> None:
-    command = GripperCommand(CommandCode.MOVE, 1, position_m=0.04236, force_n=12.34, speed_m_s=0.1)
+    command = CanGripperCommand(
+        CommandCode.MOVE, 1, position_m=0.04236, force_n=12.34, speed_m_s=0.1
+    )
     decoded = PROTOCOL.decode_command(NODE, PROTOCOL.encode_command(NODE, command))
     assert decoded is not None
     assert decoded.position_m == pytest.approx(0.0424, abs=1e-12)
@@ -163,21 +167,21 @@ def test_wire_resolution_is_a_tenth_of_a_millimetre_and_newton() -> None:
 @pytest.mark.parametrize(
     ("command", "match"),
     [
-        (GripperCommand(CommandCode.MOVE, 1, 0.08506, 40.0, 0.05), "position_m"),
-        (GripperCommand(CommandCode.MOVE, 1, -0.001, 40.0, 0.05), "position_m"),
-        (GripperCommand(CommandCode.MOVE, 1, float("nan"), 40.0, 0.05), "finite"),
-        (GripperCommand(CommandCode.CLOSE, 1, 0.0, 0.0, 0.05), "force_n"),
-        (GripperCommand(CommandCode.CLOSE, 1, 0.0, 250.1, 0.05), "force_n"),
-        (GripperCommand(CommandCode.OPEN, 1, 0.0, 40.0, 0.2), "speed_m_s"),
-        (GripperCommand(CommandCode.OPEN, 1, 0.0, 40.0, 0.0), "speed_m_s"),
-        (GripperCommand(CommandCode.OPEN, 1, 0.05, 40.0, 0.05), "only used by MOVE"),
-        (GripperCommand(CommandCode.STOP, 1, 0.0, 40.0, 0.0), "no force limit or speed"),
-        (GripperCommand(CommandCode.STOP, 0), "sequence"),
-        (GripperCommand(CommandCode.STOP, 256), "sequence"),
+        (CanGripperCommand(CommandCode.MOVE, 1, 0.08506, 40.0, 0.05), "position_m"),
+        (CanGripperCommand(CommandCode.MOVE, 1, -0.001, 40.0, 0.05), "position_m"),
+        (CanGripperCommand(CommandCode.MOVE, 1, float("nan"), 40.0, 0.05), "finite"),
+        (CanGripperCommand(CommandCode.CLOSE, 1, 0.0, 0.0, 0.05), "force_n"),
+        (CanGripperCommand(CommandCode.CLOSE, 1, 0.0, 250.1, 0.05), "force_n"),
+        (CanGripperCommand(CommandCode.OPEN, 1, 0.0, 40.0, 0.2), "speed_m_s"),
+        (CanGripperCommand(CommandCode.OPEN, 1, 0.0, 40.0, 0.0), "speed_m_s"),
+        (CanGripperCommand(CommandCode.OPEN, 1, 0.05, 40.0, 0.05), "only used by MOVE"),
+        (CanGripperCommand(CommandCode.STOP, 1, 0.0, 40.0, 0.0), "no force limit or speed"),
+        (CanGripperCommand(CommandCode.STOP, 0), "sequence"),
+        (CanGripperCommand(CommandCode.STOP, 256), "sequence"),
     ],
 )
 def test_encoder_refuses_values_outside_the_wire_format(
-    command: GripperCommand, match: str
+    command: CanGripperCommand, match: str
 ) -> None:
     with pytest.raises(ValueError, match=match):
         PROTOCOL.encode_command(NODE, command)
@@ -187,7 +191,7 @@ def test_frames_of_other_ids_and_extended_frames_are_not_ours() -> None:
     status = PROTOCOL.encode_status(NODE, StatusReport(0.01, 0.0, False, FaultCode.NONE, 0, 0))
     assert PROTOCOL.decode_report(2, status) is None  # another node's status
     assert PROTOCOL.decode_report(NODE, CanFrame(0x181, status.data, is_extended_id=True)) is None
-    command = PROTOCOL.encode_command(NODE, GripperCommand(CommandCode.STOP, 1))
+    command = PROTOCOL.encode_command(NODE, CanGripperCommand(CommandCode.STOP, 1))
     assert PROTOCOL.decode_report(NODE, command) is None  # a command is not a report
     assert PROTOCOL.decode_command(2, command) is None
     assert PROTOCOL.decode_command(NODE, status) is None
@@ -243,11 +247,11 @@ def test_garbage_commands_raise_protocol_errors(data: bytes, match: str) -> None
 
 def test_device_ignores_the_parameter_fields_it_does_not_use() -> None:
     stop = PROTOCOL.decode_command(NODE, CanFrame(0x201, struct.pack("<BHHHB", 4, 999, 1, 2, 3)))
-    assert stop == GripperCommand(CommandCode.STOP, 3)
+    assert stop == CanGripperCommand(CommandCode.STOP, 3)
     opened = PROTOCOL.decode_command(
         NODE, CanFrame(0x201, struct.pack("<BHHHB", 1, 999, 400, 500, 3))
     )
-    assert opened == GripperCommand(CommandCode.OPEN, 3, 0.0, 40.0, 0.05)
+    assert opened == CanGripperCommand(CommandCode.OPEN, 3, 0.0, 40.0, 0.05)
 
 
 def test_status_encoder_refuses_out_of_range_fields() -> None:

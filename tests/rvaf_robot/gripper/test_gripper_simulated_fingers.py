@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import pytest
 
-from rvaf_robot.gripper import CommandCode, FaultCode, GripperCommand, SimulatedFingers
+from rvaf_robot.gripper import CanGripperCommand, CommandCode, FaultCode, SimulatedFingers
 
 
-def _move(position_m: float, force_n: float = 30.0, speed_m_s: float = 0.1) -> GripperCommand:
-    return GripperCommand(CommandCode.MOVE, 1, position_m, force_n, speed_m_s)
+def _move(position_m: float, force_n: float = 30.0, speed_m_s: float = 0.1) -> CanGripperCommand:
+    return CanGripperCommand(CommandCode.MOVE, 1, position_m, force_n, speed_m_s)
 
 
-def _close(force_n: float = 30.0, speed_m_s: float = 0.1) -> GripperCommand:
-    return GripperCommand(CommandCode.CLOSE, 1, 0.0, force_n, speed_m_s)
+def _close(force_n: float = 30.0, speed_m_s: float = 0.1) -> CanGripperCommand:
+    return CanGripperCommand(CommandCode.CLOSE, 1, 0.0, force_n, speed_m_s)
 
 
 def test_moves_at_the_commanded_speed_and_stops_on_target() -> None:
@@ -30,7 +30,7 @@ def test_moves_at_the_commanded_speed_and_stops_on_target() -> None:
 
 def test_open_and_close_go_to_the_ends() -> None:
     fingers = SimulatedFingers(0.04)
-    fingers.apply(GripperCommand(CommandCode.OPEN, 1, 0.0, 20.0, 0.15))
+    fingers.apply(CanGripperCommand(CommandCode.OPEN, 1, 0.0, 20.0, 0.15))
     fingers.step(1.0)
     assert fingers.position_m == 0.085
     fingers.apply(_close())
@@ -83,7 +83,7 @@ def test_a_latching_fault_blocks_motion_until_cleared() -> None:
     fingers.apply(_move(0.01))
     fingers.step(1.0)
     assert fingers.position_m == stopped_at
-    fingers.apply(GripperCommand(CommandCode.CLEAR_FAULT, 2))
+    fingers.apply(CanGripperCommand(CommandCode.CLEAR_FAULT, 2))
     assert fingers.fault is FaultCode.NONE
     fingers.apply(_move(0.01))
     fingers.step(1.0)
@@ -94,7 +94,7 @@ def test_stop_holds_the_position() -> None:
     fingers = SimulatedFingers(0.085)
     fingers.apply(_close())
     fingers.step(0.1)
-    fingers.apply(GripperCommand(CommandCode.STOP, 2))
+    fingers.apply(CanGripperCommand(CommandCode.STOP, 2))
     fingers.step(1.0)
     assert fingers.position_m == pytest.approx(0.075)
     assert not fingers.moving

@@ -236,6 +236,12 @@ class CommandReply:
 
 @dataclass(frozen=True)
 class GripperCommand:
+    """Move the fingers to ``opening``, squeezing with at most ``force`` (to the arm node).
+
+    The arm node hands it to its backend's ``set_gripper``. Not the CAN driver's device-level
+    command (code, sequence, speed), which is ``rvaf_robot.gripper.CanGripperCommand``.
+    """
+
     kind: ClassVar[str] = "gripper_command"
     opening: float  # metres between the fingers to move to
     force: float  # newtons, the most the fingers may squeeze with

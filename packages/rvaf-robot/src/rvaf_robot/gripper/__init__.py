@@ -28,7 +28,7 @@ from rvaf_robot.gripper.limits import (
     MIN_POSITION_M,
     MIN_SPEED_M_S,
 )
-from rvaf_robot.gripper.messages import CanFrame, FaultReport, GripperCommand, StatusReport
+from rvaf_robot.gripper.messages import CanFrame, CanGripperCommand, FaultReport, StatusReport
 from rvaf_robot.gripper.protocol import GripperProtocol
 from rvaf_robot.gripper.rvaf_protocol import RvafGripperProtocol
 from rvaf_robot.gripper.simulated import SimulatedGripperDevice
@@ -48,10 +48,10 @@ __all__ = [
     "MIN_SPEED_M_S",
     "CanFrame",
     "CanGripper",
+    "CanGripperCommand",
     "CommandCode",
     "FaultCode",
     "FaultReport",
-    "GripperCommand",
     "GripperConnectionError",
     "GripperError",
     "GripperFaultError",

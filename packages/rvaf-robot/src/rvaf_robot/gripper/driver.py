@@ -43,7 +43,7 @@ from rvaf_robot.gripper.limits import (
     check_speed,
     check_timeout,
 )
-from rvaf_robot.gripper.messages import CanFrame, FaultReport, GripperCommand, StatusReport
+from rvaf_robot.gripper.messages import CanFrame, CanGripperCommand, FaultReport, StatusReport
 from rvaf_robot.gripper.protocol import GripperProtocol
 from rvaf_robot.gripper.rvaf_protocol import RvafGripperProtocol
 from rvaf_robot.gripper.stats import GripperStats
@@ -457,7 +457,7 @@ class CanGripper:
                 since_fault = self._fault_serial
             assert link is not None
             sequence = self._sequence % 255 + 1  # 1-255: 0 is the device's "nothing yet"
-            command = GripperCommand(code, sequence, position_m, force_n, speed_m_s)
+            command = CanGripperCommand(code, sequence, position_m, force_n, speed_m_s)
             frame = self._protocol.encode_command(self._node_id, command)
             self._send(link, frame)
             self._sequence = sequence
@@ -631,7 +631,7 @@ class CanGripper:
         sequence = self._sequence % 255 + 1
         try:
             frame = self._protocol.encode_command(
-                self._node_id, GripperCommand(CommandCode.STOP, sequence)
+                self._node_id, CanGripperCommand(CommandCode.STOP, sequence)
             )
             link.bus.send(
                 can.Message(

@@ -1,6 +1,6 @@
 """What travels between the driver and the device, in SI units, before and after the protocol.
 
-A :class:`GripperProtocol` turns a :class:`GripperCommand` into a :class:`CanFrame` and a frame
+A :class:`GripperProtocol` turns a :class:`CanGripperCommand` into a :class:`CanFrame` and a frame
 from the device into a :class:`StatusReport` or a :class:`FaultReport`; the simulated device uses
 the reverse direction. None of these depend on python-can.
 """
@@ -22,8 +22,12 @@ class CanFrame:
 
 
 @dataclass(frozen=True)
-class GripperCommand:
-    """A command to the gripper.
+class CanGripperCommand:
+    """A command to the gripper device, as one CAN command frame holds it.
+
+    Not the bridge's ``rvaf_robot.bridge.messages.GripperCommand`` (a target opening and force
+    sent to the arm node over Zenoh): this is the device-level command the driver encodes, with
+    its code, sequence number and speed.
 
     ``position_m`` is used by ``MOVE`` only; ``force_n`` (force limit) and ``speed_m_s`` by the
     motion commands (``OPEN``, ``CLOSE``, ``MOVE``); unused fields are 0. ``sequence`` (1–255) is

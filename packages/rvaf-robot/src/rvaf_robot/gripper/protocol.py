@@ -11,8 +11,8 @@ from abc import ABC, abstractmethod
 
 from rvaf_robot.gripper.messages import (
     CanFrame,
+    CanGripperCommand,
     FaultReport,
-    GripperCommand,
     StatusReport,
 )
 
@@ -25,7 +25,7 @@ class GripperProtocol(ABC):
         """Return ``node_id`` if the protocol can address it, else raise ``ValueError``."""
 
     @abstractmethod
-    def encode_command(self, node_id: int, command: GripperCommand) -> CanFrame:
+    def encode_command(self, node_id: int, command: CanGripperCommand) -> CanFrame:
         """The frame that sends ``command`` to gripper ``node_id``.
 
         Raises ``ValueError`` if a value does not fit the wire format.
@@ -42,7 +42,7 @@ class GripperProtocol(ABC):
 
     # Device side: optional, used by the simulated device.
 
-    def decode_command(self, node_id: int, frame: CanFrame) -> GripperCommand | None:
+    def decode_command(self, node_id: int, frame: CanFrame) -> CanGripperCommand | None:
         """Decode a frame the device received: ``None`` if it is not a command to ``node_id``,
         ``GripperProtocolError`` if it is one but malformed or out of range."""
         raise NotImplementedError(f"{type(self).__name__} does not implement the device side")

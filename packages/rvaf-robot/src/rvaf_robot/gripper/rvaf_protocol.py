@@ -20,7 +20,7 @@ import struct
 
 from rvaf_robot.gripper.codes import CommandCode, FaultCode
 from rvaf_robot.gripper.errors import GripperProtocolError
-from rvaf_robot.gripper.messages import CanFrame, FaultReport, GripperCommand, StatusReport
+from rvaf_robot.gripper.messages import CanFrame, CanGripperCommand, FaultReport, StatusReport
 from rvaf_robot.gripper.protocol import GripperProtocol
 
 COMMAND_BASE_ID = 0x200
@@ -86,7 +86,7 @@ class RvafGripperProtocol(GripperProtocol):
 
     # host side
 
-    def encode_command(self, node_id: int, command: GripperCommand) -> CanFrame:
+    def encode_command(self, node_id: int, command: CanGripperCommand) -> CanFrame:
         code = CommandCode(command.code)
         sequence = command.sequence
         if not MIN_SEQUENCE <= sequence <= MAX_SEQUENCE:
@@ -165,7 +165,7 @@ class RvafGripperProtocol(GripperProtocol):
 
     # device side
 
-    def decode_command(self, node_id: int, frame: CanFrame) -> GripperCommand | None:
+    def decode_command(self, node_id: int, frame: CanFrame) -> CanGripperCommand | None:
         if frame.is_extended_id or frame.arbitration_id != self.command_id(node_id):
             return None
         data = frame.data
@@ -180,7 +180,7 @@ class RvafGripperProtocol(GripperProtocol):
         if sequence < MIN_SEQUENCE:
             raise GripperProtocolError("command sequence 0 is reserved")
         if not code.is_motion:  # the parameter fields are ignored
-            return GripperCommand(code, sequence)
+            return CanGripperCommand(code, sequence)
         if not MIN_FORCE_RAW <= force <= MAX_FORCE_RAW:
             raise GripperProtocolError(
                 f"{code.name}: force limit {force / FORCE_PER_N:g} N out of range"
@@ -193,7 +193,7 @@ class RvafGripperProtocol(GripperProtocol):
         if code is CommandCode.MOVE:
             _check_position_raw("command", position)
             position_m = position / POSITION_PER_M
-        return GripperCommand(
+        return CanGripperCommand(
             code,
             sequence,
             position_m=position_m,

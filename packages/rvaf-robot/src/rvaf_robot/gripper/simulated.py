@@ -23,7 +23,7 @@ import can
 from rvaf_robot.gripper.codes import CommandCode, FaultCode
 from rvaf_robot.gripper.errors import GripperProtocolError
 from rvaf_robot.gripper.limits import MAX_POSITION_M, check_timeout
-from rvaf_robot.gripper.messages import CanFrame, FaultReport, GripperCommand, StatusReport
+from rvaf_robot.gripper.messages import CanFrame, CanGripperCommand, FaultReport, StatusReport
 from rvaf_robot.gripper.protocol import GripperProtocol
 from rvaf_robot.gripper.rvaf_protocol import FAULT_BASE_ID, STATUS_BASE_ID, RvafGripperProtocol
 from rvaf_robot.gripper.simulated_fingers import SimulatedFingers
@@ -95,7 +95,7 @@ class SimulatedGripperDevice:
         self._ack_sequence = 0
         self._counter = 0
         self._pending: list[can.Message] = []
-        self._received: list[GripperCommand] = []
+        self._received: list[CanGripperCommand] = []
         self._bad_commands = 0
         self._status_frames_sent = 0
         self._garbage_index = 0
@@ -171,7 +171,7 @@ class SimulatedGripperDevice:
             return self._fingers.fault
 
     @property
-    def received_commands(self) -> tuple[GripperCommand, ...]:
+    def received_commands(self) -> tuple[CanGripperCommand, ...]:
         """Every valid command the device processed, in order (not those while silent)."""
         with self._lock:
             return tuple(self._received)

@@ -12,7 +12,7 @@ import math
 
 from rvaf_robot.gripper.codes import CommandCode, FaultCode
 from rvaf_robot.gripper.limits import MAX_POSITION_M, MIN_POSITION_M, check_position
-from rvaf_robot.gripper.messages import GripperCommand
+from rvaf_robot.gripper.messages import CanGripperCommand
 
 
 class SimulatedFingers:
@@ -41,7 +41,7 @@ class SimulatedFingers:
                 raise ValueError(f"an obstacle must be wider than 0 m, got {width_m}")
         self._obstacle_width_m = width_m
 
-    def apply(self, command: GripperCommand) -> None:
+    def apply(self, command: CanGripperCommand) -> None:
         """Take a decoded command. Motion commands are ignored while a latching fault is active."""
         code = command.code
         if code is CommandCode.STOP:
