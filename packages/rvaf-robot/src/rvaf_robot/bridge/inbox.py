@@ -16,7 +16,7 @@ from collections.abc import Callable, Collection
 from typing import TypeVar
 
 from rvaf_core.wire import REASONS, WireError, decode_message
-from rvaf_robot.bridge.messages import CONTENT_REASONS, MessageError, sender_of
+from rvaf_robot.bridge.message_fields import CONTENT_REASONS, MessageError, sender_of
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T")
