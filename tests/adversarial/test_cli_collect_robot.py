@@ -329,7 +329,7 @@ def test_serve_answers_only_its_clients(tmp_path: Path, monkeypatch: pytest.Monk
 
 def test_the_default_serve_client_is_the_node_deploy_queries_as() -> None:
     from rvaf_cli.commands.robot_commands import DEFAULT_POLICY_CLIENT
-    from rvaf_cli.deploy_session import DeployRequest, check_deploy_request
+    from rvaf_cli.workflows.deploy_session import DeployRequest, check_deploy_request
 
     robot = check_deploy_request(DeployRequest(robot="sim", policy_endpoint="tcp/127.0.0.1:9"))
     assert robot.controller == DEFAULT_POLICY_CLIENT  # deploy's RemotePolicy node

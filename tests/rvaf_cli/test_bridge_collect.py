@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rvaf_cli.bridge_collect import collect_sim_over_bridge
+from rvaf_cli.workflows.bridge_collect import collect_sim_over_bridge
 from rvaf_core.dataset_reader import Dataset
 from rvaf_core.seeds import episode_seed
 from rvaf_sim.camera_rig import CAMERA_NAMES
@@ -170,7 +170,7 @@ def test_real_robot_recording_keeps_and_discards_from_the_keyboard(tmp_path: Pat
     a robot file: keep the first episode, discard the second, record a third, then quit."""
     import time
 
-    from rvaf_cli.bridge_collect import collect_real_over_bridge
+    from rvaf_cli.workflows.bridge_collect import collect_real_over_bridge
     from rvaf_robot.bridge.session import BridgeConfig, free_loopback_endpoint
     from rvaf_sim.scene import SCENE_BOUNDS
     from rvaf_sim.sim_robot import SimRobot
@@ -219,7 +219,7 @@ def test_an_episode_cut_short_by_the_arm_stopping_is_recorded_again(
     """An arm that stops mid-episode (here: the first attempt's deploy raises ArmError, as a
     watchdog trip does) costs that attempt, not the collection: the episode is recorded again
     from the next attempt's seed and nothing of the cut recording is written."""
-    import rvaf_cli.bridge_collect as bridge_collect
+    import rvaf_cli.workflows.bridge_collect as bridge_collect
     from rvaf_robot.arm.interface import ArmError
 
     calls = []

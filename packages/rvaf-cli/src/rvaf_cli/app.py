@@ -1,7 +1,11 @@
-"""Entry point of the ``rvaf`` command.
+"""Entry point of the ``rvaf`` command: the Typer application and its commands, nothing else.
 
-Each command parses its arguments, calls one library function and presents the result; heavy
-imports (torch, mujoco) happen inside the commands so that ``rvaf --help`` stays instant.
+Each command (``rvaf_cli.commands``) parses its arguments, calls one function and presents the
+result. That function is a library's where one library does the job (``rvaf train``,
+``rvaf eval``, ``rvaf serve``, ...) and a workflow's (``rvaf_cli.workflows``) where several
+libraries must be composed (``rvaf quickstart``, ``rvaf ablate``, ``rvaf deploy``,
+``rvaf collect --robot``). Heavy imports (torch, MuJoCo, Zenoh) happen inside the commands so
+that ``rvaf --help`` stays instant.
 """
 
 from __future__ import annotations

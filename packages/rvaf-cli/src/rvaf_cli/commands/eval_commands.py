@@ -88,7 +88,7 @@ def quickstart_command(
     video: Annotated[bool, typer.Option("--video/--no-video")] = True,
 ) -> None:
     """Collect demonstrations, train the quickstart preset, evaluate on unseen episodes."""
-    from rvaf_cli.quickstart import DEFAULT_TASKS, QuickstartConfig, run_quickstart
+    from rvaf_cli.workflows.quickstart import DEFAULT_TASKS, QuickstartConfig, run_quickstart
 
     config = QuickstartConfig(
         out=out,
@@ -130,13 +130,13 @@ def ablate_command(
     """Table II rows 1–3 (amp, amp_no_cmrr, standard) at the same budget; writes
     ablation.md/.json/.png under --out. Run it again to finish an interrupted ablation:
     finished runs are reused and an interrupted training resumes."""
-    from rvaf_cli.ablation import (
+    from rvaf_cli.workflows.ablation import (
         AblationConfig,
         AblationSettingsError,
         ablation_markdown,
         run_ablation,
     )
-    from rvaf_cli.quickstart import DEFAULT_TASKS
+    from rvaf_cli.workflows.quickstart import DEFAULT_TASKS
 
     config = AblationConfig(
         out=out,

@@ -123,7 +123,7 @@ def deploy_command(
 ) -> None:
     """Run a policy on a robot behind the bridge: observe → keyframe → IK → trajectory → move."""
     _logging(verbose)
-    from rvaf_cli.deploy_session import (
+    from rvaf_cli.workflows.deploy_session import (
         DeployRequest,
         DeployRequestError,
         check_deploy_request,

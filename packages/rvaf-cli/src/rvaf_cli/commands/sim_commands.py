@@ -147,7 +147,7 @@ def _collect_from_bridge(
             fail(str(error))
         with refused(DatasetError, OutputPathError):
             check_dataset_output(out, cameras=rig.cameras, image_size=(rig.height, rig.width))
-        from rvaf_cli.bridge_collect import collect_sim_over_bridge
+        from rvaf_cli.workflows.bridge_collect import collect_sim_over_bridge
 
         with refused(DatasetError):
             try:
@@ -167,7 +167,7 @@ def _collect_from_bridge(
             if not config.cameras:
                 raise RobotConfigError(f"robot file {robot}: name the 'cameras' to record")
             check_dataset_output(out, cameras=config.cameras)
-        from rvaf_cli.bridge_collect import collect_real_over_bridge
+        from rvaf_cli.workflows.bridge_collect import collect_real_over_bridge
         from rvaf_robot.arm.interface import ArmError
         from rvaf_sim.scene import SCENE_BOUNDS
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rvaf_cli.quickstart import DEFAULT_TASKS, collect_demonstrations
+from rvaf_cli.workflows.quickstart import DEFAULT_TASKS, collect_demonstrations
 from rvaf_core.atomic_files import write_bytes_atomic, write_json_atomic
 
 VARIANTS = ("amp", "amp_no_cmrr", "standard")
@@ -74,7 +74,7 @@ class AblationSettingsError(RuntimeError):
 
 
 def _run_once(config: AblationConfig, data: Path, variant: str, seed: int) -> dict:
-    from rvaf_cli.attention_focus import attention_focus
+    from rvaf_cli.workflows.attention_focus import attention_focus
     from rvaf_model.config import preset
     from rvaf_model.policy import RVAFPolicy
     from rvaf_model.training import TrainOptions, train

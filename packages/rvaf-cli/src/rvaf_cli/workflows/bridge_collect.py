@@ -20,7 +20,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rvaf_cli.deploy_session import SIM_START_TIMEOUT, connect_to_robot, simulated_robot_process
+from rvaf_cli.workflows.deploy_session import (
+    SIM_START_TIMEOUT,
+    connect_to_robot,
+    simulated_robot_process,
+)
 from rvaf_core.dataset_writer import DatasetWriter
 from rvaf_core.seeds import ATTEMPTS_PER_EPISODE, episode_seed
 from rvaf_robot.arm.interface import ArmError
