@@ -123,13 +123,13 @@ def deploy_command(
 ) -> None:
     """Run a policy on a robot behind the bridge: observe → keyframe → IK → trajectory → move."""
     _logging(verbose)
+    from rvaf_cli.errors import fail, refused
     from rvaf_cli.workflows.deploy_session import (
         DeployRequest,
         DeployRequestError,
         check_deploy_request,
         run_deploy_session,
     )
-    from rvaf_cli.errors import fail, refused
     from rvaf_robot.robot_config import RobotConfigError
 
     # The request, the robot file, the endpoints, the task and the checkpoint's presence are
