@@ -17,7 +17,7 @@ from rvaf_robot.kinematics import pose_error
 from rvaf_sim.calibration_board import board_pose_in_tool, build_calibration_scene
 from rvaf_sim.rendering import mujoco_camera_params
 
-MAX_POSITION_ERROR = 0.003  # metres, as tests/rvaf_sim/test_calibration.py
+MAX_POSITION_ERROR = 0.003  # metres, as tests/rvaf_robot/test_calibration.py
 MAX_ANGLE_ERROR = math.radians(0.3)
 
 

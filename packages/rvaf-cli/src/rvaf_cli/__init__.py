@@ -1,3 +1,7 @@
-"""The ``rvaf`` command line, thin over the RVAF libraries."""
+"""The ``rvaf`` command line: ``app`` (the Typer application), ``commands`` (the thin Typer
+layer, one module per command group) and ``workflows`` (the jobs that compose several libraries:
+quickstart, ablation, bridge collection, deploy session). See the package README."""
 
-__version__ = "0.1.0"
+import importlib.metadata
+
+__version__ = importlib.metadata.version("rvaf-cli")

@@ -4,7 +4,10 @@ The format is specified in docs/ARCHITECTURE.md ("Dataset format (version 2)"); 
 split by concern: ``dataset_format`` (layout, metadata, array schema, the listing of episodes),
 ``dataset_writer`` (atomic, resumable episode writing), ``dataset_reader`` (checked loading
 and the training pairs); episodes are published by ``atomic_files`` and checked against their
-``file_digests`` manifest. Import from here.
+``file_digests`` manifest. This module re-exports the six names a user of datasets needs
+(below); the layout's names and helpers (``DATASET_JSON``, ``EPISODES_DIR``,
+``episode_dir_name``, ``check_name``, ``check_arrays``) are imported from ``dataset_format``
+itself.
 
     writer = DatasetWriter(root, creator=..., cameras=["front", "wrist"], image_size=(128, 128),
                            scene_bounds=(-0.3, -0.5, 0.6, 0.7, 0.5, 1.6),

@@ -1,21 +1,28 @@
 """The robot side of RVAF, importing no torch (and no MuJoCo).
 
-Contents so far (see ``docs/ARCHITECTURE.md`` for the whole plan):
+* ``assets``: the robot description, a UR5e-like arm with a parallel gripper (MJCF), shared by
+  the simulator and the kinematics;
+* ``kinematics``: Placo forward and inverse kinematics of the tool frame;
+* ``trajectory``: ruckig jerk-limited joint trajectories sampled at 200 Hz;
+* ``safety``: joint limits, the workspace box, trajectory checks, enforced on the arm's side;
+* ``errors``: ``UnreachablePoseError``;
+* ``bridge``: the Zenoh bridge (keys, typed messages declared field by field over the
+  ``rvaf_core.wire`` codec, sessions, heartbeats, the camera publisher and observer, the
+  policy service);
+* ``arm``: the abstract ``Arm``, the ``ArmServer`` node over an ``ArmBackend``, and the
+  ``ZenohArm`` client;
+* ``deploy``: the policy loop of ``rvaf deploy``; ``robot_config``: a real robot's deployment
+  file;
+* ``recording``: demonstrations recorded from the bridge into the dataset format;
+* ``calibration``: checkerboard camera-to-robot calibration and its file;
+* ``gripper``: the CAN gripper driver and a simulated device;
+* ``extras``: the optional parts and ``MissingExtraError``.
 
-* ``rvaf_robot.assets``: the robot description, a UR5e-like arm with a parallel gripper (MJCF),
-  shared by the simulator and the kinematics;
-* ``rvaf_robot.kinematics``: Placo forward and inverse kinematics of the tool frame;
-* ``rvaf_robot.trajectory``: ruckig jerk-limited joint trajectories sampled at 200 Hz;
-* ``rvaf_robot.errors``: ``UnreachablePoseError``;
-* ``rvaf_robot.bridge``: the Zenoh bridge (keys, typed messages over the ``rvaf_core.wire``
-  codec, sessions, heartbeats, the camera observer, the policy service);
-* ``rvaf_robot.arm``: the abstract ``Arm``, the ``ArmServer`` node over an ``ArmBackend``, and
-  the ``ZenohArm`` client;
-* ``rvaf_robot.safety``: joint limits, the workspace box, trajectory checks;
-* ``rvaf_robot.deploy``: the policy loop of ``rvaf deploy``;
-* ``rvaf_robot.gripper``: the CAN gripper driver (python-can) and a simulated device;
-* ``rvaf_robot.recording``: demonstrations recorded from the bridge into the dataset format;
-* ``rvaf_robot.calibration``: checkerboard camera-to-robot calibration and its file.
+Kinematics, trajectories and the bridge are always installed. The CAN gripper needs the
+``can`` extra (python-can) and the calibration solver the ``calibration`` extra (OpenCV):
+``pip install 'rvaf-robot[can,calibration]'``; a module that needs a missing one says so.
 """
 
-__version__ = "0.1.0"
+import importlib.metadata
+
+__version__ = importlib.metadata.version("rvaf-robot")

@@ -18,8 +18,8 @@ it is visual only: contype = conaffinity = 0 and no mass, so the physics does no
 ``simulated_calibration_views`` poses the arm (joint positions set directly, through inverse
 kinematics, no dynamics) so that the board faces one of the fixed cameras from varied
 orientations, renders each pose and keeps those in which the board is fully visible: the input
-of ``rvaf_robot.calibration.calibrate_eye_to_hand``. The camera's true pose is used only to aim
-the board, as an operator would; the calibration itself sees images, joint angles and K.
+of ``rvaf_robot.calibration.hand_eye.calibrate_eye_to_hand``. The camera's true pose is used
+only to aim the board, as an operator would; the calibration itself sees images, joint angles and K.
 """
 
 from __future__ import annotations

@@ -74,7 +74,8 @@ def calibrate_command(
     import numpy as np
 
     from rvaf_core.geometry import matrix_to_euler_xyz, matrix_to_quat
-    from rvaf_robot.calibration import CalibrationError, calibrate_eye_to_hand
+    from rvaf_robot.calibration import CalibrationError
+    from rvaf_robot.calibration.hand_eye import calibrate_eye_to_hand
     from rvaf_robot.kinematics import pose_error
     from rvaf_sim.calibration_board import simulated_calibration_views
     from rvaf_sim.camera_rig import FIXED_CAMERAS
@@ -138,7 +139,8 @@ def _calibrate_real(
     from rvaf_cli.errors import refused
     from rvaf_robot.arm.interface import ArmError
     from rvaf_robot.bridge.keys import check_name
-    from rvaf_robot.calibration import CalibrationError, calibrate_eye_to_hand
+    from rvaf_robot.calibration import CalibrationError
+    from rvaf_robot.calibration.hand_eye import calibrate_eye_to_hand
     from rvaf_robot.kinematics import ArmKinematics
     from rvaf_robot.robot_config import RobotConfig, RobotConfigError
 

@@ -34,7 +34,12 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import cv2
+from rvaf_robot.extras import MissingExtraError
+
+try:
+    import cv2
+except ImportError as error:
+    raise MissingExtraError("calibration", "rvaf_robot.calibration.detection", error) from error
 import numpy as np
 
 from rvaf_robot.calibration.board import Checkerboard

@@ -28,7 +28,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
 
-import cv2
+from rvaf_robot.extras import MissingExtraError
+
+try:
+    import cv2
+except ImportError as error:
+    raise MissingExtraError("calibration", "rvaf_robot.calibration.hand_eye", error) from error
 import numpy as np
 
 from rvaf_core.geometry import (

@@ -26,7 +26,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import can
+from rvaf_robot.extras import MissingExtraError
+
+try:
+    import can
+except ImportError as error:
+    raise MissingExtraError("can", "rvaf_robot.gripper.driver", error) from error
 
 from rvaf_robot.gripper.codes import CommandCode, FaultCode
 from rvaf_robot.gripper.errors import (

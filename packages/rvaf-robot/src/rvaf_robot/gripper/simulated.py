@@ -18,7 +18,12 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-import can
+from rvaf_robot.extras import MissingExtraError
+
+try:
+    import can
+except ImportError as error:
+    raise MissingExtraError("can", "rvaf_robot.gripper.simulated", error) from error
 
 from rvaf_robot.gripper.codes import CommandCode, FaultCode
 from rvaf_robot.gripper.errors import GripperProtocolError
