@@ -27,12 +27,21 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
-from typing import TYPE_CHECKING
 
-import cv2
+from rvaf_robot.extras import MissingExtraError
+
+try:
+    import cv2
+except ImportError as error:
+    raise MissingExtraError("calibration", "rvaf_robot.calibration.hand_eye", error) from error
 import numpy as np
 
-from rvaf_core.geometry import invert_transform, is_rotation, make_transform
+from rvaf_core.geometry import (
+    RigidTransformError,
+    check_rigid_transform,
+    invert_transform,
+    make_transform,
+)
 from rvaf_robot.calibration.board import Checkerboard
 from rvaf_robot.calibration.detection import detect_board
 from rvaf_robot.calibration.errors import (
@@ -40,13 +49,9 @@ from rvaf_robot.calibration.errors import (
     CalibrationRejectedError,
     TooFewViewsError,
 )
+from rvaf_robot.calibration.modes import EYE_IN_HAND, EYE_TO_HAND
+from rvaf_robot.calibration.result import CameraCalibration
 
-if TYPE_CHECKING:
-    from rvaf_robot.calibration.result import CameraCalibration
-
-EYE_TO_HAND = "eye_to_hand"
-EYE_IN_HAND = "eye_in_hand"
-MODES = (EYE_TO_HAND, EYE_IN_HAND)
 MIN_VIEWS = 5
 MAX_RMS_PX = 1.0  # pixels: refuse a calibration whose corners reproject worse than this (RMS)
 MIN_ROTATION_DEGREES = 5.0  # spread of the arm's rotations about their second axis (below)
@@ -97,8 +102,6 @@ class HandEyeResult:
 
     def to_calibration(self, camera: str, *, created: float | None = None) -> CameraCalibration:
         """The result as a ``CameraCalibration`` (the file format) for camera ``camera``."""
-        from rvaf_robot.calibration.result import CameraCalibration
-
         return CameraCalibration(
             camera=camera,
             width=self.image_size[0],
@@ -201,15 +204,10 @@ def rotation_spread_degrees(poses: Sequence[np.ndarray]) -> float:
 
 
 def _rigid(T: np.ndarray, what: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if (
-        T.shape != (4, 4)
-        or not np.all(np.isfinite(T))
-        or not is_rotation(T[:3, :3], atol=1e-6)
-        or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0])
-    ):
-        raise CalibrationError(f"{what} must be a rigid 4×4 transform, got {T.tolist()}")
-    return T
+    try:
+        return check_rigid_transform(T, what)
+    except RigidTransformError as error:
+        raise CalibrationError(str(error)) from None
 
 
 def _transform(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
