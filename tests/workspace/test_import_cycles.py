@@ -26,13 +26,6 @@ PACKAGE_DIRS = sorted(
     if path.parent.name.isidentifier()
 )
 
-# Cycles known when this test was written and owned by another change, as (module, module)
-# pairs of the strongly connected component. The list must be emptied as they are fixed: an
-# entry whose cycle is gone fails too, so it cannot linger.
-EXPECTED_CYCLES: set[frozenset[str]] = {
-    frozenset({"rvaf_model.adapter_checkpoint", "rvaf_model.checkpoint"}),
-}
-
 
 def _module_name(path: Path, source_root: Path) -> str:
     parts = list(path.relative_to(source_root).with_suffix("").parts)
@@ -140,15 +133,9 @@ def test_every_package_is_found() -> None:
 def test_no_import_cycle_inside_the_package(package_dir: Path) -> None:
     graph = import_graph(package_dir)
     components = strongly_connected(graph)
-    expected = {c for c in EXPECTED_CYCLES if next(iter(c)).split(".")[0] == package_dir.name}
-    found = {frozenset(component) for component in components}
-    unexpected = [component for component in components if frozenset(component) not in expected]
-    assert not unexpected, "import cycles:\n" + "\n".join(
-        " -> ".join(one_cycle(graph, component)) for component in unexpected
+    assert not components, "import cycles:\n" + "\n".join(
+        " -> ".join(one_cycle(graph, component)) for component in components
     )
-    fixed = expected - found
-    gone = sorted(map(sorted, fixed))
-    assert not fixed, f"remove from EXPECTED_CYCLES, no longer a cycle: {gone}"
 
 
 def test_the_graph_sees_relative_function_local_and_from_imports(tmp_path: Path) -> None:
