@@ -27,14 +27,38 @@ ALLOWED = {
     "rvaf-model": {"ampattention", "rvaf-core"},
     "rvaf-cli": {"rvaf-core", "rvaf-robot", "rvaf-sim", "rvaf-model"},
 }
-# Heavy third-party stacks that must stay out of a package's import (and install) closure.
+# Heavy third-party stacks (and workspace packages) that must stay out of every module of a
+# package once imported: the run-time twin of the import-linter contracts in the root
+# pyproject.toml, which read the source; this one also catches an import that a third-party
+# library makes on the package's behalf.
 FORBIDDEN_IMPORTS = {
-    "ampattention": {"mujoco", "zenoh", "can", "placo", "rvaf_core"},
-    "rvaf_core": {"torch", "mujoco", "zenoh", "can", "placo"},
-    "rvaf_robot": {"torch"},
-    "rvaf_sim": {"torch"},
-    "rvaf_model": {"zenoh", "can", "placo", "mujoco"},
-}
+    "ampattention": {
+        "mujoco", "zenoh", "can", "placo", "cv2",
+        "rvaf_core", "rvaf_robot", "rvaf_sim", "rvaf_model", "rvaf_cli",
+    },
+    "rvaf_core": {
+        "torch", "mujoco", "zenoh", "can", "placo", "cv2",
+        "ampattention", "rvaf_robot", "rvaf_sim", "rvaf_model", "rvaf_cli",
+    },
+    "rvaf_robot": {"torch", "mujoco", "ampattention", "rvaf_sim", "rvaf_model", "rvaf_cli"},
+    "rvaf_sim": {"torch", "ampattention", "rvaf_model", "rvaf_cli"},
+    "rvaf_model": {"zenoh", "can", "placo", "mujoco", "rvaf_sim", "rvaf_robot", "rvaf_cli"},
+}  # fmt: skip
+# Run in a fresh interpreter per package: import every module of the package (a `__main__`
+# would run a command, so it is left out), then print how many it imported and the forbidden
+# names that got loaded. pkgutil walks packages by their `__init__.py`, as import-linter does.
+_IMPORT_EVERY_MODULE = """
+import importlib, pkgutil, sys
+package = importlib.import_module(sys.argv[1])
+forbidden = set(sys.argv[2].split(","))
+imported = 1
+for info in pkgutil.walk_packages(package.__path__, prefix=sys.argv[1] + "."):
+    if info.name.rsplit(".", 1)[-1] != "__main__":
+        importlib.import_module(info.name)
+        imported += 1
+print(imported)
+print(",".join(sorted(m for m in forbidden if m in sys.modules)))
+"""
 
 
 def _requirement_name(spec: str) -> str:
@@ -74,17 +98,25 @@ def test_placo_and_pin_are_pinned_together() -> None:
     assert "pin==3.8.0" in specs
 
 
+def _submodule_count(module: str) -> int:
+    source = ROOT / "packages" / module.replace("_", "-") / "src" / module
+    return sum(1 for path in source.rglob("*.py") if path.name != "__main__.py")
+
+
 @pytest.mark.parametrize("module", sorted(FORBIDDEN_IMPORTS))
-def test_importing_a_package_keeps_heavy_stacks_out(module: str) -> None:
-    code = (
-        f"import sys, {module}; "
-        f"print(','.join(sorted(m for m in {sorted(FORBIDDEN_IMPORTS[module])!r} "
-        "if m in sys.modules)))"
+def test_importing_every_module_keeps_heavy_stacks_out(module: str) -> None:
+    forbidden = ",".join(sorted(FORBIDDEN_IMPORTS[module]))
+    result = subprocess.run(
+        [sys.executable, "-c", _IMPORT_EVERY_MODULE, module, forbidden],
+        capture_output=True,
+        text=True,
+        check=True,
     )
-    loaded = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout.strip()
-    assert loaded == "", f"importing {module} pulled in {loaded}"
+    imported, loaded = result.stdout.split("\n")[:2]
+    # Every module file was imported: a walk that missed some (a folder without `__init__.py`
+    # is skipped by pkgutil and by import-linter alike) would prove nothing about them.
+    assert int(imported) == _submodule_count(module)
+    assert loaded == "", f"importing every module of {module} pulled in {loaded}"
 
 
 def test_declared_third_party_stacks_import() -> None:
