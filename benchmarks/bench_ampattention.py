@@ -4,8 +4,8 @@ Compares, at the same width and head width and in one run:
 
 * ``amp``:       ``AmpAttention(variant="amp")``, the paper's layer with its CMRR term, on its
   default fast path (on the CPU the shared-softmax kernel, ``shared_softmax.py``);
-* ``amp+pad``:   the same through SDPA with q and k zero-padded (``sdpa_strategy="pad_qk"``);
-* ``amp+split``: the same through SDPA with the value split (``sdpa_strategy="split_value"``);
+* ``amp+pad``:   the same through SDPA with q and k zero-padded (``kernel="sdpa_pad_qk"``);
+* ``amp+split``: the same through SDPA with the value split (``kernel="sdpa_split_value"``);
 * ``amp_no_cmrr``: the differential layer without the CMRR term;
 * ``standard``:  ``AmpAttention(variant="standard")``, plain attention through the same code;
 * ``nn.MHA``:    ``torch.nn.MultiheadAttention`` (batch first, bias-free).
@@ -71,10 +71,10 @@ SIZES = {
     # The paper's size: width 512, 8 heads of 64, 3 views × 16×16 patches + 77 CLIP tokens.
     "paper": BenchSize("paper", 512, 8, 3 * 256 + 77, 2, "3×256 + 77 tokens, width 512"),
 }
-# "amp+pad" and "amp+split" are the "amp" layer through SDPA (sdpa_strategy "pad_qk" and
-# "split_value") instead of the default kernel.
+# "amp+pad" and "amp+split" are the "amp" layer through SDPA (kernel "sdpa_pad_qk" and
+# "sdpa_split_value") instead of the default kernel.
 LAYERS = ("amp", "amp+pad", "amp+split", "amp_no_cmrr", "standard", "nn.MHA")
-STRATEGIES = {"": "auto", "pad": "pad_qk", "split": "split_value"}
+KERNELS = {"": "auto", "pad": "sdpa_pad_qk", "split": "sdpa_split_value"}
 
 
 def build_layer(kind: str, size: BenchSize, device: str) -> nn.Module:
@@ -83,13 +83,13 @@ def build_layer(kind: str, size: BenchSize, device: str) -> nn.Module:
         return nn.MultiheadAttention(
             size.dim, size.standard_heads, bias=False, batch_first=True
         ).to(device)
-    variant, _, strategy = kind.partition("+")
+    variant, _, kernel = kind.partition("+")
     return ampattention.AmpAttention(
         size.dim,
         pairs,
         depth=2,
         variant=variant,
-        sdpa_strategy=STRATEGIES[strategy],
+        kernel=KERNELS[kernel],
     ).to(device)
 
 

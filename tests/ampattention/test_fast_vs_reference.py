@@ -11,16 +11,14 @@ from ampattention import VARIANTS, AmpAttention
 DIM, PAIRS = 32, 2
 
 
-FAST_PATHS = ["shared_softmax", "pad_qk", "full_value", "split_value"]
+FAST_KERNELS = ["shared_softmax", "sdpa_pad_qk", "sdpa_full_value", "sdpa_split_value"]
 
 
-def _pair(variant: str, strategy: str = "auto", kdim: int | None = None):
+def _pair(variant: str, kernel: str = "auto", kdim: int | None = None):
     torch.manual_seed(0)
-    fast = AmpAttention(
-        DIM, PAIRS, depth=3, variant=variant, kdim=kdim, vdim=kdim, sdpa_strategy=strategy
-    )
+    fast = AmpAttention(DIM, PAIRS, depth=3, variant=variant, kdim=kdim, vdim=kdim, kernel=kernel)
     ref = AmpAttention(
-        DIM, PAIRS, depth=3, variant=variant, kdim=kdim, vdim=kdim, implementation="reference"
+        DIM, PAIRS, depth=3, variant=variant, kdim=kdim, vdim=kdim, kernel="reference"
     )
     ref.load_state_dict(fast.state_dict())
     return fast, ref
@@ -58,9 +56,9 @@ CASES = _cases()
 
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("case", sorted(CASES))
-@pytest.mark.parametrize("strategy", FAST_PATHS)
-def test_outputs_and_gradients_match(variant: str, case: str, strategy: str) -> None:
-    fast, ref = _pair(variant, strategy)
+@pytest.mark.parametrize("kernel", FAST_KERNELS)
+def test_outputs_and_gradients_match(variant: str, case: str, kernel: str) -> None:
+    fast, ref = _pair(variant, kernel)
     kwargs = CASES[case]
     out_fast = fast(**kwargs)
     out_ref = ref(**kwargs)
@@ -76,9 +74,9 @@ def test_outputs_and_gradients_match(variant: str, case: str, strategy: str) -> 
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-@pytest.mark.parametrize("strategy", FAST_PATHS)
-def test_cmrr_term_and_its_gradients_match(case: str, strategy: str) -> None:
-    fast, ref = _pair("amp", strategy)
+@pytest.mark.parametrize("kernel", FAST_KERNELS)
+def test_cmrr_term_and_its_gradients_match(case: str, kernel: str) -> None:
+    fast, ref = _pair("amp", kernel)
     out_fast, out_ref = fast(**CASES[case]), ref(**CASES[case])
     assert fast.last_cmrr is not None
     assert ref.last_cmrr is not None

@@ -44,13 +44,13 @@ def _plain_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch
     return (weights / weights.sum(dim=-1, keepdim=True)) @ v
 
 
-@pytest.mark.parametrize("implementation", ["sdpa", "reference"])
-def test_equal_maps_give_one_minus_lambda_times_a1(implementation: str) -> None:
+@pytest.mark.parametrize("kernel", ["auto", "reference"])
+def test_equal_maps_give_one_minus_lambda_times_a1(kernel: str) -> None:
     """With A1 == A2 the head output is (1 − λ)·A1 before the norm; checked through the layer."""
     torch.manual_seed(0)
     dim, pairs = 16, 2
     e = dim // pairs // 2
-    layer = AmpAttention(dim, pairs, depth=1, implementation=implementation)
+    layer = AmpAttention(dim, pairs, depth=1, kernel=kernel)
     with torch.no_grad():
         # Rows [2h·e, (2h+1)·e) produce map 2h; copy them onto map 2h+1 so the maps coincide.
         for proj in (layer.q_proj, layer.k_proj):

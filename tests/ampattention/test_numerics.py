@@ -12,11 +12,11 @@ from safetensors.torch import save as save_safetensors
 from ampattention import VARIANTS, AmpAttention, cmrr_loss
 
 
-@pytest.mark.parametrize("implementation", ["sdpa", "reference"])
+@pytest.mark.parametrize("kernel", ["auto", "reference"])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_gradcheck_through_layer_and_cmrr_loss(implementation: str, variant: str) -> None:
+def test_gradcheck_through_layer_and_cmrr_loss(kernel: str, variant: str) -> None:
     torch.manual_seed(0)
-    layer = AmpAttention(8, 1, variant=variant, implementation=implementation).double()
+    layer = AmpAttention(8, 1, variant=variant, kernel=kernel).double()
     x = torch.randn(1, 3, 8, dtype=torch.float64, requires_grad=True)
     ctx = torch.randn(1, 4, 8, dtype=torch.float64, requires_grad=True)
 
@@ -29,7 +29,7 @@ def test_gradcheck_through_layer_and_cmrr_loss(implementation: str, variant: str
 def test_cmrr_loss_gradcheck_is_nonzero() -> None:
     """The CMRR term itself carries gradient to the inputs (its hinge is active here)."""
     torch.manual_seed(3)
-    layer = AmpAttention(8, 1, implementation="reference").double()
+    layer = AmpAttention(8, 1, kernel="reference").double()
     with torch.no_grad():
         # λ = exp(4·0.3833²) − exp(0) + 0.2 ≈ 1: A_diff = A2 − A1 is small next to the common
         # mode of two similar maps, so the hinge is active.
@@ -65,10 +65,10 @@ def test_state_dict_round_trip_through_safetensors(variant: str) -> None:
     restored.load_state_dict(torch.load(buffer, weights_only=True))
 
 
-@pytest.mark.parametrize("implementation", ["sdpa", "reference"])
-def test_bfloat16_on_cpu_runs_close_to_float32(implementation: str) -> None:
+@pytest.mark.parametrize("kernel", ["auto", "reference"])
+def test_bfloat16_on_cpu_runs_close_to_float32(kernel: str) -> None:
     torch.manual_seed(0)
-    layer = AmpAttention(64, 2, implementation=implementation)
+    layer = AmpAttention(64, 2, kernel=kernel)
     x = torch.randn(2, 20, 64)
     expected = layer(x)
     with torch.autocast("cpu", dtype=torch.bfloat16):
@@ -78,7 +78,7 @@ def test_bfloat16_on_cpu_runs_close_to_float32(implementation: str) -> None:
     assert out.dtype == torch.bfloat16
     assert torch.isfinite(layer.q_proj.weight.grad).all()
     torch.testing.assert_close(out.float(), expected, atol=0.1, rtol=0.05)
-    bf16_layer = AmpAttention(64, 2, implementation=implementation).to(torch.bfloat16)
+    bf16_layer = AmpAttention(64, 2, kernel=kernel).to(torch.bfloat16)
     assert bf16_layer(x.to(torch.bfloat16)).dtype == torch.bfloat16
 
 
@@ -86,10 +86,10 @@ def test_bfloat16_on_cpu_runs_close_to_float32(implementation: str) -> None:
 # The CPU kernel runs eagerly inside compiled code (a graph break); when Dynamo resumes after
 # it, it inspects the returned tensors' .grad, which torch warns about for non-leaf tensors.
 @pytest.mark.filterwarnings("ignore:The .grad attribute of a Tensor that is not a leaf")
-@pytest.mark.parametrize("strategy", ["auto", "pad_qk"])
-def test_torch_compile_runs_and_agrees(strategy: str) -> None:
+@pytest.mark.parametrize("kernel", ["auto", "sdpa_pad_qk"])
+def test_torch_compile_runs_and_agrees(kernel: str) -> None:
     torch.manual_seed(0)
-    layer = AmpAttention(32, 2, sdpa_strategy=strategy)
+    layer = AmpAttention(32, 2, kernel=kernel)
     compiled = torch.compile(layer)
     x = torch.randn(2, 9, 32)
     out = compiled(x)
@@ -102,11 +102,11 @@ def test_torch_compile_runs_and_agrees(strategy: str) -> None:
 @pytest.mark.gpu
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
-@pytest.mark.parametrize("strategy", ["pad_qk", "full_value", "split_value"])
-def test_cuda_half_precision_matches_float32_reference(dtype: torch.dtype, strategy: str) -> None:
+@pytest.mark.parametrize("kernel", ["sdpa_pad_qk", "sdpa_full_value", "sdpa_split_value"])
+def test_cuda_half_precision_matches_float32_reference(dtype: torch.dtype, kernel: str) -> None:
     torch.manual_seed(0)
-    fast = AmpAttention(128, 2, sdpa_strategy=strategy).cuda()
-    ref = AmpAttention(128, 2, implementation="reference").cuda()
+    fast = AmpAttention(128, 2, kernel=kernel).cuda()
+    ref = AmpAttention(128, 2, kernel="reference").cuda()
     ref.load_state_dict(fast.state_dict())
     x = torch.randn(4, 100, 128, device="cuda")
     with torch.autocast("cuda", dtype=dtype):

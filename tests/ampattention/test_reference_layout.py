@@ -59,8 +59,8 @@ def test_reference_weights_load_and_give_the_same_output() -> None:
     dim, pairs, depth = 48, 3, 4
     params = _reference_params(dim, pairs, seed=7)
     x = torch.randn(2, 9, dim)
-    for implementation in ("sdpa", "reference"):
-        layer = AmpAttention(dim, pairs, depth=depth, implementation=implementation)
+    for kernel in ("auto", "reference"):
+        layer = AmpAttention(dim, pairs, depth=depth, kernel=kernel)
         missing, unexpected = layer.load_state_dict(params, strict=True)
         assert not missing
         assert not unexpected

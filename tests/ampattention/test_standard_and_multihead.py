@@ -24,15 +24,13 @@ def _copy_mha_into(mha: nn.MultiheadAttention, layer: AmpAttention) -> None:
         layer.out_proj.bias.copy_(mha.out_proj.bias)
 
 
-@pytest.mark.parametrize("implementation", ["sdpa", "reference"])
+@pytest.mark.parametrize("kernel", ["auto", "reference"])
 @pytest.mark.parametrize("masked", [False, True])
-def test_standard_variant_matches_nn_multihead_attention(implementation: str, masked: bool) -> None:
+def test_standard_variant_matches_nn_multihead_attention(kernel: str, masked: bool) -> None:
     torch.manual_seed(0)
     dim, heads = 32, 4
     mha = nn.MultiheadAttention(dim, heads, bias=True, batch_first=True)
-    layer = AmpAttention(
-        dim, heads // 2, variant="standard", bias=True, implementation=implementation
-    )
+    layer = AmpAttention(dim, heads // 2, variant="standard", bias=True, kernel=kernel)
     _copy_mha_into(mha, layer)
     x, ctx = torch.randn(3, 5, dim), torch.randn(3, 8, dim)
     pad = torch.zeros(3, 8, dtype=torch.bool)
@@ -87,7 +85,7 @@ def test_multihead_unbatched_matches_batched() -> None:
 def test_multihead_per_map_attn_mask_matches_the_reference_path() -> None:
     torch.manual_seed(0)
     fast = MultiheadAmpAttention(16, 4, batch_first=True)
-    ref = MultiheadAmpAttention(16, 4, batch_first=True, implementation="reference")
+    ref = MultiheadAmpAttention(16, 4, batch_first=True, kernel="reference")
     ref.load_state_dict(fast.state_dict())
     x = torch.randn(2, 5, 16)
     mask = torch.randn(2 * 4, 5, 5)  # (b·num_heads, n, m): one float mask per softmax map
@@ -111,7 +109,7 @@ def test_multihead_rejects_what_it_cannot_do(kwargs: dict, match: str) -> None:
         ({"dim": 30, "heads": 4}, "multiple of 2"),
         ({"variant": "diff"}, "variant"),
         ({"dropout": 1.0}, "dropout"),
-        ({"implementation": "flash"}, "implementation"),
+        ({"kernel": "flash"}, "kernel"),
     ],
 )
 def test_amp_attention_validates_its_arguments(kwargs: dict, match: str) -> None:

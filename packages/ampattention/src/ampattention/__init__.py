@@ -9,7 +9,9 @@ From "Differential Amplifier-Inspired AmpAttention for Multi-View Robotic Manipu
     >>> aux = ampattention.cmrr_loss(layer)                    # add α2·aux to the task loss
 """
 
-from ampattention.amp_attention import VARIANTS, AmpAttention, Implementation, Variant
+import importlib.metadata
+
+from ampattention.amp_attention import KERNELS, VARIANTS, AmpAttention, Kernel, Variant
 from ampattention.attend import (
     differential_maps_reference,
     differential_maps_sdpa,
@@ -21,12 +23,13 @@ from ampattention.convert import convert
 from ampattention.lambda_schedule import differential_lambda, lambda_init_for_depth
 from ampattention.multihead import MultiheadAmpAttention
 
-__version__ = "0.1.0"
+__version__ = importlib.metadata.version("ampattention")
 
 __all__ = [
+    "KERNELS",
     "VARIANTS",
     "AmpAttention",
-    "Implementation",
+    "Kernel",
     "MultiheadAmpAttention",
     "Variant",
     "cmrr_hinge",

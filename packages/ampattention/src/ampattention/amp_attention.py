@@ -42,12 +42,24 @@ from ampattention.masks import combine_masks, query_validity
 from ampattention.shared_softmax import differential_pairs_shared_softmax
 
 Variant = Literal["amp", "amp_no_cmrr", "standard"]
-Implementation = Literal["sdpa", "reference"]
-# How the fast path computes differential attention: "shared_softmax" is this package's kernel
-# (each softmax once for the full-width value; see shared_softmax.py), the others feed SDPA
-# (see attend.py); "auto" takes the kernel on the CPU and "pad_qk" elsewhere.
-FastPath = Literal["auto", "shared_softmax", "pad_qk", "full_value", "split_value"]
-FAST_PATHS: tuple[str, ...] = ("auto", "shared_softmax", "pad_qk", "full_value", "split_value")
+# Which code computes the attention maps and their products with the values:
+# "shared_softmax" is this package's kernel (each softmax once for the full-width value; see
+# shared_softmax.py); "sdpa_pad_qk", "sdpa_full_value" and "sdpa_split_value" feed
+# torch's scaled_dot_product_attention in the three ways of attend.py; "reference" computes the
+# maps explicitly (readable, materialises them); "auto" takes "shared_softmax" on the CPU and
+# "sdpa_pad_qk" elsewhere. With dropout on the maps, "auto" and "shared_softmax" run
+# "sdpa_pad_qk" (the kernel has no dropout); with need_weights every kernel runs "reference".
+Kernel = Literal[
+    "auto", "shared_softmax", "sdpa_pad_qk", "sdpa_full_value", "sdpa_split_value", "reference"
+]
+KERNELS: tuple[Kernel, ...] = (
+    "auto", "shared_softmax", "sdpa_pad_qk", "sdpa_full_value", "sdpa_split_value", "reference"
+)  # fmt: skip
+_SDPA_STRATEGY: dict[Kernel, SdpaStrategy] = {
+    "sdpa_pad_qk": "pad_qk",
+    "sdpa_full_value": "full_value",
+    "sdpa_split_value": "split_value",
+}
 VARIANTS: tuple[str, ...] = ("amp", "amp_no_cmrr", "standard")
 
 
@@ -68,11 +80,11 @@ class AmpAttention(CmrrRecorder, nn.Module):
         bias: whether the four projections have a bias (the reference has none).
         kdim, vdim: width of the context that keys and values are computed from (default d).
         lambda_init: override of the depth schedule.
-        implementation: ``"sdpa"`` (fused fast path) or ``"reference"`` (explicit softmax).
-        sdpa_strategy: how the fast path computes the differential maps: ``"auto"`` (the
-            shared-softmax kernel on the CPU, SDPA with ``"pad_qk"`` elsewhere),
-            ``"shared_softmax"`` (see ``shared_softmax.py``), or an SDPA strategy of
-            ``attend.py``. With dropout the fast path is always SDPA.
+        kernel: which code computes the maps (see ``Kernel`` above): ``"auto"`` (default:
+            the shared-softmax kernel on the CPU, SDPA with q and k padded elsewhere),
+            ``"shared_softmax"``, ``"sdpa_pad_qk"``, ``"sdpa_full_value"``,
+            ``"sdpa_split_value"`` or ``"reference"`` (explicit softmax). ``variant="standard"``
+            runs SDPA for every kernel but ``"reference"``.
     """
 
     def __init__(
@@ -87,8 +99,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
         kdim: int | None = None,
         vdim: int | None = None,
         lambda_init: float | None = None,
-        implementation: Implementation = "sdpa",
-        sdpa_strategy: FastPath = "auto",
+        kernel: Kernel = "auto",
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -102,34 +113,30 @@ class AmpAttention(CmrrRecorder, nn.Module):
             )
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout}")
-        if implementation not in ("sdpa", "reference"):
-            raise ValueError(
-                f"implementation must be 'sdpa' or 'reference', got {implementation!r}"
-            )
-        if sdpa_strategy not in FAST_PATHS:
-            raise ValueError(f"sdpa_strategy must be one of {FAST_PATHS}, got {sdpa_strategy!r}")
-        factory = {"device": device, "dtype": dtype}
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
         self.dim = dim
         self.heads = heads
         self.head_dim = dim // heads // 2  # e: half-head width
         self.depth = depth
         self.variant: Variant = variant
         self.dropout = dropout
-        self.implementation: Implementation = implementation
-        self.sdpa_strategy: FastPath = sdpa_strategy
+        self.kernel: Kernel = kernel
         self.lambda_init = lambda_init_for_depth(depth) if lambda_init is None else lambda_init
 
-        self.q_proj = nn.Linear(dim, dim, bias=bias, **factory)
-        self.k_proj = nn.Linear(kdim or dim, dim, bias=bias, **factory)
-        self.v_proj = nn.Linear(vdim or dim, dim, bias=bias, **factory)
-        self.out_proj = nn.Linear(dim, dim, bias=bias, **factory)
+        self.q_proj = nn.Linear(dim, dim, bias=bias, device=device, dtype=dtype)
+        self.k_proj = nn.Linear(kdim or dim, dim, bias=bias, device=device, dtype=dtype)
+        self.v_proj = nn.Linear(vdim or dim, dim, bias=bias, device=device, dtype=dtype)
+        self.out_proj = nn.Linear(dim, dim, bias=bias, device=device, dtype=dtype)
         if variant != "standard":
             e = self.head_dim
-            self.lambda_q1 = nn.Parameter(torch.empty(e, **factory))
-            self.lambda_k1 = nn.Parameter(torch.empty(e, **factory))
-            self.lambda_q2 = nn.Parameter(torch.empty(e, **factory))
-            self.lambda_k2 = nn.Parameter(torch.empty(e, **factory))
-            self.subln = nn.RMSNorm(2 * e, eps=1e-5, elementwise_affine=True, **factory)
+            self.lambda_q1 = nn.Parameter(torch.empty(e, device=device, dtype=dtype))
+            self.lambda_k1 = nn.Parameter(torch.empty(e, device=device, dtype=dtype))
+            self.lambda_q2 = nn.Parameter(torch.empty(e, device=device, dtype=dtype))
+            self.lambda_k2 = nn.Parameter(torch.empty(e, device=device, dtype=dtype))
+            self.subln = nn.RMSNorm(
+                2 * e, eps=1e-5, elementwise_affine=True, device=device, dtype=dtype
+            )
             self.reset_lambda()
 
     def reset_lambda(self) -> None:
@@ -165,7 +172,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
         return (
             f"dim={self.dim}, heads={self.heads}, head_dim={self.head_dim}, "
             f"variant={self.variant!r}, depth={self.depth}, lambda_init={self.lambda_init:.4f}, "
-            f"implementation={self.implementation!r}"
+            f"kernel={self.kernel!r}"
         )
 
     def forward(
@@ -235,7 +242,7 @@ class AmpAttention(CmrrRecorder, nn.Module):
             is_causal=is_causal and not only_causal,
         )
         dropout_p = self.dropout if self.training else 0.0
-        use_reference = self.implementation == "reference" or need_weights
+        use_reference = self.kernel == "reference" or need_weights
 
         if self_attention and query is key and key is value:
             projected = self._project_all(query)  # (b, n, 3d): q, k, v side by side
@@ -329,24 +336,22 @@ class AmpAttention(CmrrRecorder, nn.Module):
         return F.linear(x, weight, bias)
 
     def _shared_softmax_applies(self, query: torch.Tensor, dropout_p: float) -> bool:
-        """Whether the fast path is the shared-softmax kernel (``shared_softmax.py``): asked
-        for, or chosen by ``"auto"`` on the CPU; never with dropout on the maps, which it does
-        not implement."""
+        """Whether the shared-softmax kernel (``shared_softmax.py``) runs: asked for, or chosen
+        by ``"auto"`` on the CPU; never with dropout on the maps, which it does not implement."""
         if dropout_p > 0.0:
             return False
-        if self.sdpa_strategy == "shared_softmax":
+        if self.kernel == "shared_softmax":
             return True
-        return self.sdpa_strategy == "auto" and query.device.type == "cpu"
+        return self.kernel == "auto" and query.device.type == "cpu"
 
     def _norm_eps(self) -> float:
         eps = self.subln.eps
         return float(torch.finfo(self.subln.weight.dtype).eps if eps is None else eps)
 
     def _sdpa_fallback(self) -> SdpaStrategy:
-        """The SDPA strategy where the shared-softmax kernel does not apply."""
-        if self.sdpa_strategy in ("auto", "shared_softmax"):
-            return "pad_qk"
-        return self.sdpa_strategy
+        """The SDPA strategy of an SDPA kernel, and where the shared-softmax kernel does not
+        apply (``"auto"`` off the CPU, or with dropout)."""
+        return _SDPA_STRATEGY.get(self.kernel, "pad_qk")
 
     def _compute_dtype(self, query: torch.Tensor) -> torch.dtype:
         """dtype that projections produce under autocast (the mask must match it for SDPA)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ampattention.amp_attention import Implementation, Variant
+from ampattention.amp_attention import Kernel, Variant
 from ampattention.multihead import MultiheadAmpAttention
 
 
@@ -33,7 +33,7 @@ def convert(
     model: nn.Module,
     *,
     variant: Variant = "amp",
-    implementation: Implementation = "sdpa",
+    kernel: Kernel = "auto",
     copy_weights: bool = True,
 ) -> nn.Module:
     """Replace, in place, every ``nn.MultiheadAttention`` inside ``model``; returns ``model``.
@@ -73,7 +73,7 @@ def convert(
             dtype=weight.dtype,
             depth=depth,
             variant=variant,
-            implementation=implementation,
+            kernel=kernel,
         )
         if copy_weights:
             _copy_projections(source, target)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ampattention.amp_attention import AmpAttention, Implementation, Variant
+from ampattention.amp_attention import AmpAttention, Kernel, Variant
 
 
 class MultiheadAmpAttention(nn.Module):
@@ -44,7 +44,7 @@ class MultiheadAmpAttention(nn.Module):
         *,
         depth: int = 0,
         variant: Variant = "amp",
-        implementation: Implementation = "sdpa",
+        kernel: Kernel = "auto",
     ) -> None:
         super().__init__()
         if add_bias_kv or add_zero_attn:
@@ -72,7 +72,7 @@ class MultiheadAmpAttention(nn.Module):
             bias=bias,
             kdim=self.kdim,
             vdim=self.vdim,
-            implementation=implementation,
+            kernel=kernel,
             device=device,
             dtype=dtype,
         )

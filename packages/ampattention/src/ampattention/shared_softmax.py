@@ -94,7 +94,12 @@ class _Settings:
     with_norm: bool
     norm_eps: float
     output_scale: float
-    native_rows: int | None  # query rows of the compiled core's tiles; None: the eager blocks
+    compiled_core: bool  # True: the compiled C++ core (native_core.py); False: the eager blocks
+    tile_rows: int  # query rows of one of the compiled core's tiles (unused by the eager blocks)
+
+    def __post_init__(self) -> None:
+        if self.tile_rows < 1:
+            raise ValueError(f"tile_rows must be a positive row count, got {self.tile_rows}")
 
 
 def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2) -> list:
@@ -240,13 +245,13 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
     def forward(ctx, q, k, v, lam, norm_weight, mask, query_weights, settings):
         # Under autocast the products would drop to bf16/fp16; the kernel is float32 inside.
         with torch.autocast(q.device.type, enabled=False):
-            if settings.native_rows is not None:
+            if settings.compiled_core:
                 return _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings)
             return _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings)
 
     @staticmethod
     def backward(ctx, grad_heads, grad_term):
-        if ctx.settings.native_rows is not None:
+        if ctx.settings.compiled_core:
             return _compiled_backward(ctx, grad_heads, grad_term)
         return _eager_backward(ctx, grad_heads, grad_term)
 
@@ -317,7 +322,7 @@ def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: 
         v,
         mask,
         settings.is_causal,
-        settings.native_rows,
+        settings.tile_rows,
         e**-0.5,
         settings.lam,
         _core_norm_weight(norm_weight, settings),
@@ -351,7 +356,7 @@ def _compiled_inference(q, k, v, norm_weight, mask, settings: _Settings) -> torc
         v,
         mask,
         settings.is_causal,
-        settings.native_rows,
+        settings.tile_rows,
         e**-0.5,
         settings.lam,
         _core_norm_weight(norm_weight, settings),
@@ -380,7 +385,7 @@ def _compiled_backward(ctx, grad_heads, grad_term):
         v,
         mask,
         settings.is_causal,
-        settings.native_rows,
+        settings.tile_rows,
         e**-0.5,
         settings.lam,
         _core_norm_weight(norm_weight, settings),
@@ -538,21 +543,27 @@ CoreChoice = Literal["auto", "compiled", "eager"]
 NATIVE_TILE_ELEMENTS = 1 << 17
 
 
-def _native_rows(core: CoreChoice, q: torch.Tensor, queries: int, keys: int) -> int | None:
-    """The compiled core's tile rows, or None when the eager blocks run."""
+def _runs_compiled_core(core: CoreChoice, q: torch.Tensor) -> bool:
+    """Whether the compiled core runs (True) or the eager blocks (False)."""
     if core not in ("auto", "compiled", "eager"):
         raise ValueError(f"core must be 'auto', 'compiled' or 'eager', got {core!r}")
     applies = q.device.type == "cpu" and at_least_float32(q.dtype) == torch.float32
     if core == "eager" or (core == "auto" and not applies):
-        return None
+        return False
     if core == "compiled" and not applies:
         raise ValueError(f"the compiled core runs float32 on the CPU, not {q.dtype} on {q.device}")
     if native_core.core() is None:
         native_core.warn_unavailable()
         if core == "compiled":
             raise RuntimeError(f"the compiled core is unavailable: {native_core.status().reason}")
-        return None
-    return min(queries, max(16, NATIVE_TILE_ELEMENTS // max(keys, 1)))
+        return False
+    return True
+
+
+def _tile_rows(queries: int, keys: int) -> int:
+    """Query rows of one of the compiled core's tiles: a tile of ``NATIVE_TILE_ELEMENTS``, at
+    least 16 rows, at most all of them (and one where there are none)."""
+    return max(1, min(queries, max(16, NATIVE_TILE_ELEMENTS // max(keys, 1))))
 
 
 # torch.compile runs this eagerly (a graph break): its blocks are a Python loop of calls to
@@ -596,7 +607,8 @@ def differential_pairs_shared_softmax(
     if g != 2 * h:
         raise ValueError(f"q has {g} maps but v has {h} pairs; expected 2 maps a pair")
     settings = _Settings(
-        native_rows=_native_rows(core, q, n, k.shape[1]),
+        compiled_core=_runs_compiled_core(core, q),
+        tile_rows=_tile_rows(n, k.shape[1]),
         lam=float(lam.detach()),
         is_causal=is_causal,
         blocks=Blocks.plan(b * h, n, k.shape[1], block_rows),
@@ -610,7 +622,7 @@ def differential_pairs_shared_softmax(
     weight = norm_weight if norm_weight is not None else torch.ones(0, device=q.device)
     inputs = (q, k, v, lam, weight)
     if (
-        settings.native_rows is not None
+        settings.compiled_core
         and not cmrr
         and not (torch.is_grad_enabled() and any(x.requires_grad for x in inputs))
     ):
