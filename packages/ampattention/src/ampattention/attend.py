@@ -43,7 +43,8 @@ def _scores_reference(
     """Scaled scores q·kᵀ/√e plus masks, in float32 at least: (b, g, n, m)."""
     scale = q.shape[-1] ** -0.5
     precision = at_least_float32(q.dtype)
-    scores = torch.matmul(q.to(precision), k.to(precision).transpose(-1, -2)) * scale
+    scores: torch.Tensor = torch.matmul(q.to(precision), k.to(precision).transpose(-1, -2))
+    scores = scores * scale
     if mask is not None:
         scores = scores + mask.to(precision)
     if is_causal:

@@ -40,6 +40,7 @@ import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -258,8 +259,11 @@ def status() -> NativeStatus:
     return _status
 
 
-def core():
-    """The loaded operators (``forward``, ``backward``), or None when unavailable."""
+def core() -> Any:
+    """The loaded operators (``forward``, ``backward``), or None when unavailable.
+
+    Typed ``Any``: the operators live in a ``torch.ops`` namespace made at load time, which no
+    stub describes."""
     return getattr(torch.ops, _NAMESPACE) if status().available else None
 
 

@@ -39,10 +39,12 @@ half-head width, f value width (2e).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, TypeVar, cast
 
 import torch
+from torch import Tensor
 
 from ampattention import native_core
 from ampattention.cmrr import cmrr_hinge_from_norms
@@ -54,6 +56,13 @@ from ampattention.shared_softmax_blocks import (
     mask_per_pair,
     pairs_first,
 )
+
+# autograd's context object, which carries this module's own attributes (settings,
+# query_weights) beside the saved tensors; FunctionCtx declares none of them.
+Context = Any
+# One gradient per input of _SharedSoftmaxPairs.forward (q, k, v, λ, norm weight; then None for
+# the mask, the query weights and the settings, which are not differentiated).
+InputGradients = tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None, None, None, None]
 
 
 def _cmrr_row_coefficients(
@@ -102,7 +111,7 @@ class _Settings:
             raise ValueError(f"tile_rows must be a positive row count, got {self.tile_rows}")
 
 
-def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2) -> list:
+def _row_blocks(blocks: Blocks, x: Tensor | None, count: int, dim: int = 2) -> list[Tensor | None]:
     """Row-block views of a pair block's tensor; a tensor broadcast along rows (or None) is
     repeated."""
     if x is None or x.shape[dim] == 1:
@@ -110,7 +119,16 @@ def _row_blocks(blocks: Blocks, x: torch.Tensor | None, count: int, dim: int = 2
     return list(blocks.row_splits(x, dim))
 
 
-def _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks: Blocks, is_causal: bool) -> None:
+def _eager_maps(
+    q_p: Tensor,
+    k_p: Tensor,
+    v_p: Tensor,
+    out_p: Tensor,
+    nlse_p: Tensor,
+    mask_p: Tensor | None,
+    blocks: Blocks,
+    is_causal: bool,
+) -> None:
     """One pair block's normalised map outputs and −log-sum-exp, in PyTorch calls, block by
     block of query rows: q_p (p', 2, n, e) scaled, k_p (p', 2, m, e), v_p (p', m, f) →
     out_p (p', 2, n, f), nlse_p (p', 2, n, 1)."""
@@ -140,7 +158,15 @@ def _eager_maps(q_p, k_p, v_p, out_p, nlse_p, mask_p, blocks: Blocks, is_causal:
         del scores, weights, products
 
 
-def _heads_of_pairs(outputs, lam: float, settings, scaled_weight, dn_p, cn_p, rms_p):
+def _heads_of_pairs(
+    outputs: Tensor,
+    lam: float,
+    settings: _Settings,
+    scaled_weight: Tensor | None,
+    dn_p: Tensor,
+    cn_p: Tensor,
+    rms_p: Tensor,
+) -> Tensor:
     """Pairs' head outputs from their maps' outputs (p', 2, n, f): D = A2 − λ·A1, or
     RMSNorm(D)·w·scale (its 1/rms into rms_p (p', n, 1)); with CMRR the norms ‖D‖ and
     ‖(A1 + A2)/2‖ into dn_p, cn_p (p', n). Returns (p', n, f)."""
@@ -158,8 +184,15 @@ def _heads_of_pairs(outputs, lam: float, settings, scaled_weight, dn_p, cn_p, rm
 
 
 def _map_output_gradients(
-    outputs, grad_out, rms_p, alpha_p, beta_p, lam: float, scaled_weight, grad_weight
-):
+    outputs: Tensor,
+    grad_out: Tensor,
+    rms_p: Tensor,
+    alpha_p: Tensor | None,
+    beta_p: Tensor | None,
+    lam: float,
+    scaled_weight: Tensor | None,
+    grad_weight: Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor]:
     """One pair block's map-output gradients from the head outputs' gradient.
 
     outputs (p', 2, n, f): A2, A1; grad_out (p', n, f); rms_p (p', n, 1): 1/rms(D) of the
@@ -172,13 +205,14 @@ def _map_output_gradients(
         grad_d = grad_out
     else:  # through the RMSNorm: dD = r·u − D·r³·mean(u ∘ D), u = s·w ∘ dY
         normed = differential * rms_p
+        assert grad_weight is not None  # allocated exactly when the head has its norm
         grad_weight += (grad_out * normed).sum(dim=(0, 1))
         u = grad_out * scaled_weight
         grad_d = (u - normed * (u * normed).mean(dim=-1, keepdim=True)).mul_(rms_p)
         del normed, u
     # dD and dC of this pair block: the CMRR term's parts, ∂/∂D = α·D, ∂/∂C = β·C.
     grad_c = None
-    if alpha_p is not None:
+    if alpha_p is not None and beta_p is not None:  # both or neither (with the CMRR term)
         grad_d = grad_d + alpha_p * differential
         grad_c = (0.5 * beta_p) * (a1 + a2)
     del differential
@@ -193,7 +227,18 @@ def _map_output_gradients(
 
 
 def _eager_input_gradients(
-    q_p, k_p, v_p, nlse_p, grad_outputs, neg_row_dot, mask_p, gq_p, gk_p, gv_p, blocks, is_causal
+    q_p: Tensor,
+    k_p: Tensor,
+    v_p: Tensor,
+    nlse_p: Tensor,
+    grad_outputs: Tensor,
+    neg_row_dot: Tensor,
+    mask_p: Tensor | None,
+    gq_p: Tensor,
+    gk_p: Tensor,
+    gv_p: Tensor,
+    blocks: Blocks,
+    is_causal: bool,
 ) -> None:
     """One pair block's gradients of q (into gq_p), k and v (added into the zeroed gk_p, gv_p),
     in PyTorch calls, block by block of query rows (shapes as in ``_eager_maps``)."""
@@ -242,7 +287,17 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
     v (P, m, f), so that every block is a view."""
 
     @staticmethod
-    def forward(ctx, q, k, v, lam, norm_weight, mask, query_weights, settings):
+    def forward(
+        ctx: Context,
+        q: Tensor,
+        k: Tensor,
+        v: Tensor,
+        lam: Tensor,
+        norm_weight: Tensor,
+        mask: Tensor | None,
+        query_weights: Tensor | None,
+        settings: _Settings,
+    ) -> tuple[Tensor, Tensor]:
         # Under autocast the products would drop to bf16/fp16; the kernel is float32 inside.
         with torch.autocast(q.device.type, enabled=False):
             if settings.compiled_core:
@@ -250,28 +305,40 @@ class _SharedSoftmaxPairs(torch.autograd.Function):
             return _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings)
 
     @staticmethod
-    def backward(ctx, grad_heads, grad_term):
+    def backward(ctx: Context, grad_heads: Tensor, grad_term: Tensor | None) -> InputGradients:
         if ctx.settings.compiled_core:
             return _compiled_backward(ctx, grad_heads, grad_term)
         return _eager_backward(ctx, grad_heads, grad_term)
 
 
-def _scaled_norm_weight(norm_weight, settings: _Settings, precision) -> torch.Tensor | None:
+def _scaled_norm_weight(
+    norm_weight: Tensor, settings: _Settings, precision: torch.dtype
+) -> Tensor | None:
     """The head norm's weight times the output scale, detached, or None without the norm."""
     if not settings.with_norm:
         return None
-    return norm_weight.detach().to(precision) * settings.output_scale
+    scaled: Tensor = norm_weight.detach().to(precision) * settings.output_scale
+    return scaled
 
 
-def _core_norm_weight(norm_weight, settings: _Settings) -> torch.Tensor | None:
+def _core_norm_weight(norm_weight: Tensor, settings: _Settings) -> Tensor | None:
     """The head norm's weight as the compiled core takes it (it applies the output scale)."""
     if not settings.with_norm:
         return None
-    weight = norm_weight.detach()
+    weight: Tensor = norm_weight.detach()
     return weight if weight.dtype == torch.float32 else weight.float()
 
 
-def _cmrr_term(diff_norm, cm_norm, query_weights, settings: _Settings, ctx, b, h, n):
+def _cmrr_term(
+    diff_norm: Tensor,
+    cm_norm: Tensor,
+    query_weights: Tensor | None,
+    settings: _Settings,
+    ctx: Context,
+    b: int,
+    h: int,
+    n: int,
+) -> Tensor:
     if settings.with_cmrr:
         return cmrr_hinge_from_norms(diff_norm.view(b, h, n), cm_norm.view(b, h, n), query_weights)
     term = torch.zeros((), dtype=diff_norm.dtype, device=diff_norm.device)
@@ -279,7 +346,15 @@ def _cmrr_term(diff_norm, cm_norm, query_weights, settings: _Settings, ctx, b, h
     return term
 
 
-def _cmrr_coefficients(ctx, grad_term, diff_norm, cm_norm, b, h, n):
+def _cmrr_coefficients(
+    ctx: Context,
+    grad_term: Tensor | None,
+    diff_norm: Tensor,
+    cm_norm: Tensor,
+    b: int,
+    h: int,
+    n: int,
+) -> tuple[Tensor, Tensor] | tuple[None, None]:
     """The CMRR term's row coefficients α, β (b·h, n, 1), or (None, None) without it."""
     settings: _Settings = ctx.settings
     if not settings.with_cmrr or grad_term is None:
@@ -293,7 +368,9 @@ def _cmrr_coefficients(ctx, grad_term, diff_norm, cm_norm, b, h, n):
     return alpha.view(b * h, n, 1), beta.view(b * h, n, 1)
 
 
-def _core_inputs(q, k, v, mask, batch: int, pairs_per_batch: int):
+def _core_inputs(
+    q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None, batch: int, pairs_per_batch: int
+) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """q, k, v in float32 (token-major, as given) and the mask as the compiled core reads it:
     (P, 2|1, n|1, m) with a dense keys' axis."""
     q, k, v = (x if x.dtype == torch.float32 else x.to(torch.float32) for x in (q, k, v))
@@ -303,7 +380,16 @@ def _core_inputs(q, k, v, mask, batch: int, pairs_per_batch: int):
     return q, k, v, mask
 
 
-def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Settings):
+def _compiled_forward(
+    ctx: Context,
+    q: Tensor,
+    k: Tensor,
+    v: Tensor,
+    norm_weight: Tensor,
+    mask: Tensor | None,
+    query_weights: Tensor | None,
+    settings: _Settings,
+) -> tuple[Tensor, Tensor]:
     """Every pair in one call of the compiled core, on the token-major inputs themselves."""
     precision = torch.float32
     b, n, h, _, e = q.shape
@@ -311,11 +397,12 @@ def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: 
     pairs = b * h
     q, k, v, mask = _core_inputs(q, k, v, mask, b, h)
     q_maps, k_maps = q.flatten(2, 3), k.flatten(2, 3)  # (b, n|m, 2h, e) views
-    new = {"dtype": precision, "device": q.device}
-    per_map = torch.empty(pairs, 2, n, f, **new)  # A2, A1
-    neg_log_sum_exp = torch.empty(pairs, 2, n, **new)
-    heads = torch.empty(b, n, h, f, **new)
-    diff_norm, cm_norm, inv_rms = (torch.empty(pairs, n, **new) for _ in range(3))
+    per_map = torch.empty(pairs, 2, n, f, dtype=precision, device=q.device)  # A2, A1
+    neg_log_sum_exp = torch.empty(pairs, 2, n, dtype=precision, device=q.device)
+    heads = torch.empty(b, n, h, f, dtype=precision, device=q.device)
+    diff_norm, cm_norm, inv_rms = (
+        torch.empty(pairs, n, dtype=precision, device=q.device) for _ in range(3)
+    )
     native_core.core().forward(
         q_maps,
         k_maps,
@@ -343,7 +430,9 @@ def _compiled_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: 
     return heads.to(settings.out_dtype), term
 
 
-def _compiled_inference(q, k, v, norm_weight, mask, settings: _Settings) -> torch.Tensor:
+def _compiled_inference(
+    q: Tensor, k: Tensor, v: Tensor, norm_weight: Tensor, mask: Tensor | None, settings: _Settings
+) -> Tensor:
     """Forward only, no autograd: the core's inference op, which multiplies each pair's value
     once by the combined map P2 − λ·P1 (the same heads as the training forward)."""
     b, n, _, e = q.shape
@@ -367,7 +456,9 @@ def _compiled_inference(q, k, v, norm_weight, mask, settings: _Settings) -> torc
     return heads.to(settings.out_dtype)
 
 
-def _compiled_backward(ctx, grad_heads, grad_term):
+def _compiled_backward(
+    ctx: Context, grad_heads: Tensor, grad_term: Tensor | None
+) -> InputGradients:
     q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms = (
         ctx.saved_tensors
     )
@@ -402,13 +493,22 @@ def _compiled_backward(ctx, grad_heads, grad_term):
         grad_lam,
         grad_weight,
     )
-    grad_weight = grad_weight.sum(dim=0) if settings.with_norm else None
+    weight_total = grad_weight.sum(dim=0) if settings.with_norm else None
     return _backward_result(
-        grad_q, grad_k, grad_v, grad_lam.sum(), grad_weight, settings, norm_weight
+        grad_q, grad_k, grad_v, grad_lam.sum(), weight_total, settings, norm_weight
     )
 
 
-def _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Settings):
+def _eager_forward(
+    ctx: Context,
+    q: Tensor,
+    k: Tensor,
+    v: Tensor,
+    norm_weight: Tensor,
+    mask: Tensor | None,
+    query_weights: Tensor | None,
+    settings: _Settings,
+) -> tuple[Tensor, Tensor]:
     """Block by block of pairs and query rows, in PyTorch calls (``shared_softmax_blocks``)."""
     precision = at_least_float32(q.dtype)
     b, n, h, _, e = q.shape
@@ -420,14 +520,13 @@ def _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Se
     mask = mask_per_pair(mask, b, h, precision)  # (P, 2|1, n|1, m)
     lam, blocks = settings.lam, settings.blocks
     scaled_weight = _scaled_norm_weight(norm_weight, settings, precision)
-    new = {"dtype": precision, "device": q.device}
-    per_map = torch.empty(pairs, 2, n, f, **new)  # A2, A1
-    neg_log_sum_exp = torch.empty(pairs, 2, n, 1, **new)
-    heads = torch.empty(b, n, h, f, **new)
+    per_map = torch.empty(pairs, 2, n, f, dtype=precision, device=q.device)  # A2, A1
+    neg_log_sum_exp = torch.empty(pairs, 2, n, 1, dtype=precision, device=q.device)
+    heads = torch.empty(b, n, h, f, dtype=precision, device=q.device)
     token_major = TokenMajorPairs(h)
-    diff_norm = torch.empty(pairs, n, **new)
+    diff_norm = torch.empty(pairs, n, dtype=precision, device=q.device)
     cm_norm = torch.empty_like(diff_norm)
-    inv_rms = torch.empty(pairs, n, 1, **new)
+    inv_rms = torch.empty(pairs, n, 1, dtype=precision, device=q.device)
     pair_blocks = zip(
         *(
             blocks.pair_splits(x)
@@ -453,7 +552,7 @@ def _eager_forward(ctx, q, k, v, norm_weight, mask, query_weights, settings: _Se
     return heads.to(settings.out_dtype), term
 
 
-def _eager_backward(ctx, grad_heads, grad_term):
+def _eager_backward(ctx: Context, grad_heads: Tensor, grad_term: Tensor | None) -> InputGradients:
     q, k, v, norm_weight, mask, neg_log_sum_exp, per_map, diff_norm, cm_norm, inv_rms = (
         ctx.saved_tensors
     )
@@ -473,12 +572,14 @@ def _eager_backward(ctx, grad_heads, grad_term):
         grad_weight = torch.zeros(f, dtype=precision, device=q.device)
 
     # Gradients in the inputs' token-major layout, written block by block.
-    new = {"dtype": precision, "device": q.device}
-    grad_q = torch.empty(b, n, h, 2, e, **new)
-    grad_k = torch.empty(b, m, h, 2, e, **new)
-    grad_v = torch.empty(b, m, h, f, **new)
-    grad_lam = torch.zeros((), **new)
-    per_pair = [blocks.pair_splits(x) for x in (q, k, v, per_map, neg_log_sum_exp, inv_rms)]
+    grad_q = torch.empty(b, n, h, 2, e, dtype=precision, device=q.device)
+    grad_k = torch.empty(b, m, h, 2, e, dtype=precision, device=q.device)
+    grad_v = torch.empty(b, m, h, f, dtype=precision, device=q.device)
+    grad_lam = torch.zeros((), dtype=precision, device=q.device)
+    # Per block of pairs, side by side: tensors, optional tensors and the block's pair range.
+    per_pair: list[Sequence[Any]] = [
+        blocks.pair_splits(x) for x in (q, k, v, per_map, neg_log_sum_exp, inv_rms)
+    ]
     per_pair += [
         blocks.pair_splits(x) if x is not None else [None] * pairs for x in (alpha, beta, mask)
     ]
@@ -492,9 +593,8 @@ def _eager_backward(ctx, grad_heads, grad_term):
         )
         grad_lam += lam_part
         del grad_out
-        gq_p = token_major.view(grad_q, p0, p1)  # (p', 2, n, e), or None across batches
-        if gq_p is None:
-            gq_p = torch.empty_like(q_p)
+        gq_view = token_major.view(grad_q, p0, p1)  # (p', 2, n, e), or None across batches
+        gq_p = torch.empty_like(q_p) if gq_view is None else gq_view
         gk_p = torch.zeros_like(k_p)  # (p', 2, m, e)
         gv_p = torch.zeros_like(v_p)  # (p', m, f)
         _eager_input_gradients(
@@ -520,7 +620,15 @@ def _eager_backward(ctx, grad_heads, grad_term):
     return _backward_result(grad_q, grad_k, grad_v, grad_lam, grad_weight, settings, norm_weight)
 
 
-def _backward_result(grad_q, grad_k, grad_v, grad_lam, grad_weight, settings, norm_weight):
+def _backward_result(
+    grad_q: Tensor,
+    grad_k: Tensor,
+    grad_v: Tensor,
+    grad_lam: Tensor,
+    grad_weight: Tensor | None,
+    settings: _Settings,
+    norm_weight: Tensor,
+) -> InputGradients:
     """``_SharedSoftmaxPairs.backward``'s return value: one gradient per forward input."""
     if grad_weight is not None:
         grad_weight = (grad_weight * settings.output_scale).to(norm_weight.dtype)
@@ -535,6 +643,15 @@ def _backward_result(grad_q, grad_k, grad_v, grad_lam, grad_weight, settings, no
         None,
         None,
     )
+
+
+_Function = TypeVar("_Function", bound=Callable[..., Any])
+
+
+def _run_eagerly_under_compile(function: _Function) -> _Function:
+    """``torch.compiler.disable`` with the decorated function's type kept (torch's decorator
+    carries no annotations)."""
+    return cast(_Function, torch.compiler.disable(function))
 
 
 CoreChoice = Literal["auto", "compiled", "eager"]
@@ -568,7 +685,7 @@ def _tile_rows(queries: int, keys: int) -> int:
 
 # torch.compile runs this eagerly (a graph break): its blocks are a Python loop of calls to
 # already-optimised kernels, which tracing would only unroll.
-@torch.compiler.disable
+@_run_eagerly_under_compile
 def differential_pairs_shared_softmax(
     q: torch.Tensor,
     k: torch.Tensor,

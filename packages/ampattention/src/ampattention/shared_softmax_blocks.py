@@ -42,7 +42,7 @@ class Blocks:
 
     def pair_splits(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Views of ``x`` (P, ...) for every block of pairs."""
-        return x.split(self.pairs, dim=0)
+        return torch.split(x, self.pairs, dim=0)
 
     def pair_ranges(self, pairs: int) -> list[tuple[int, int]]:
         """[p0, p1) of every block of pairs, in the order of ``pair_splits``."""
@@ -50,7 +50,7 @@ class Blocks:
 
     def row_splits(self, x: torch.Tensor, dim: int = 2) -> tuple[torch.Tensor, ...]:
         """Views of ``x`` for every block of rows along ``dim``."""
-        return x.split(self.rows, dim=dim)
+        return torch.split(x, self.rows, dim=dim)
 
 
 def pairs_first(x: torch.Tensor, scale: float | None = None) -> torch.Tensor:
@@ -65,7 +65,9 @@ def pairs_first(x: torch.Tensor, scale: float | None = None) -> torch.Tensor:
     return out.view(b * h, t, n, e)
 
 
-def mask_per_pair(mask: torch.Tensor | None, batch: int, pairs: int, dtype: torch.dtype):
+def mask_per_pair(
+    mask: torch.Tensor | None, batch: int, pairs: int, dtype: torch.dtype
+) -> torch.Tensor | None:
     """An additive mask broadcastable to (b, 2h, n, m) as (b·h, 2|1, n|1, m).
 
     A mask shared by every batch element and map stays a view; one of a batch dimension but

@@ -58,7 +58,7 @@ from pathlib import Path
 try:
     import fcntl
 except ImportError:  # Windows: no flock; one writer per directory is then the caller's rule
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]  # the module is absent; callers test for None
 
 logger = logging.getLogger(__name__)
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,7 @@ class CameraParams:
         object.__setattr__(self, "intrinsics", K)
         object.__setattr__(self, "extrinsics", T)
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         """JSON-able form (lists of floats), as stored in dataset and episode files."""
         return {
             "name": self.name,
@@ -71,7 +72,7 @@ class CameraParams:
         }
 
     @classmethod
-    def from_json(cls, data: dict) -> CameraParams:
+    def from_json(cls, data: dict[str, Any]) -> CameraParams:
         return cls(
             name=str(data["name"]),
             width=int(data["width"]),

@@ -23,6 +23,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +47,8 @@ _EPISODE_DIR = re.compile(r"\d{6}")
 
 # Array schema: key → (dtype, shape). Letters are sizes fixed per episode (F frames,
 # K keyframes, J joints, H×W image); every array must agree on them.
-PER_CAMERA = {
+ArraySpec = tuple[type[np.generic], tuple[str | int, ...]]
+PER_CAMERA: dict[str, ArraySpec] = {
     "rgb": (np.uint8, ("F", "H", "W", 3)),
     "depth": (np.float32, ("F", "H", "W")),
     "segmentation": (np.int32, ("F", "H", "W")),  # optional, per camera
@@ -54,7 +56,7 @@ PER_CAMERA = {
     "extrinsics": (np.float64, ("F", 4, 4)),
 }
 OPTIONAL_PER_CAMERA = frozenset({"segmentation"})
-PER_EPISODE = {
+PER_EPISODE: dict[str, ArraySpec] = {
     "timestamps": (np.float64, ("F",)),  # first, so that F is named after it in messages
     "joint_positions": (np.float64, ("F", "J")),
     "gripper_opening": (np.float64, ("F",)),
@@ -98,7 +100,7 @@ class DatasetInfo:
     image_size: tuple[int, int]  # (H, W) pixels, the same for every camera
     scene_bounds: tuple[float, ...]  # (x_min, y_min, z_min, x_max, y_max, z_max) metres, base
     tasks: dict[str, int] = field(default_factory=dict)  # task name → number of variations
-    config: dict = field(default_factory=dict)  # the writer's configuration, JSON-able
+    config: dict[str, Any] = field(default_factory=dict)  # the writer's configuration, JSON-able
     format_version: int = FORMAT_VERSION
 
     def __post_init__(self) -> None:
@@ -142,7 +144,7 @@ class DatasetInfo:
                 f"versions {list(READABLE_VERSIONS)}"
             )
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, Any]:
         return {
             "format_version": self.format_version,
             "creator": self.creator,
@@ -189,7 +191,7 @@ def to_json_text(data: object, what: str) -> str:
         raise DatasetError(f"{what} is not JSON-serialisable: {err}") from err
 
 
-def read_json(path: Path, *, within: Path | None = None) -> dict:
+def read_json(path: Path, *, within: Path | None = None) -> dict[str, Any]:
     """The JSON object in ``path``; ``DatasetError`` if it is missing, not a regular file (or,
     with ``within``, resolves outside that directory), not JSON or not an object."""
     try:
@@ -199,7 +201,7 @@ def read_json(path: Path, *, within: Path | None = None) -> dict:
     return parse_json(data, path)
 
 
-def parse_json(data: bytes, path: Path) -> dict:
+def parse_json(data: bytes, path: Path) -> dict[str, Any]:
     """The JSON object in ``data`` (the contents of ``path``), or ``DatasetError``."""
     try:
         parsed = json.loads(data.decode("utf-8"))

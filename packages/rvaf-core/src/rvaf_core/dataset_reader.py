@@ -20,6 +20,7 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from safetensors import SafetensorError
@@ -60,7 +61,7 @@ class Episode:
     frames: list[Observation]  # the F stored frames (not necessarily every recorded one)
     keyframe_indices: tuple[int, ...]  # (K,) indices into ``frames``, increasing
     keyframe_actions: list[KeyframeAction]  # (K,) targets
-    extra: dict  # the writer's additional JSON metadata
+    extra: dict[str, Any]  # the writer's additional JSON metadata
 
     def __post_init__(self) -> None:
         if len(self.keyframe_indices) != len(self.keyframe_actions):
@@ -127,7 +128,7 @@ class Dataset:
         return dict(self.info.tasks)
 
     @property
-    def config(self) -> dict:
+    def config(self) -> dict[str, Any]:
         return self.info.config
 
     def episodes(self, task: str | None = None) -> list[tuple[str, int]]:
@@ -246,7 +247,9 @@ _EPISODE_FIELDS: dict[str, tuple[type, ...]] = {
 }
 
 
-def _episode_metadata(meta: dict, task: str, index: int, info: DatasetInfo, path: Path) -> dict:
+def _episode_metadata(
+    meta: dict[str, Any], task: str, index: int, info: DatasetInfo, path: Path
+) -> dict[str, Any]:
     for key, types in _EPISODE_FIELDS.items():
         if key not in meta:
             raise DatasetError(f"{path}: missing field {key!r}")

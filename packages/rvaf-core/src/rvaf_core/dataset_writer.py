@@ -17,6 +17,7 @@ import logging
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any, TypeGuard, cast
 
 import numpy as np
 from safetensors.numpy import save
@@ -73,7 +74,7 @@ class DatasetWriter:
         wanted = DatasetInfo(
             creator=creator,
             cameras=tuple(cameras),
-            image_size=tuple(image_size),
+            image_size=image_size,  # DatasetInfo makes it a tuple of two ints
             scene_bounds=tuple(scene_bounds),
             tasks=dict(tasks),
             config=dict(config),
@@ -187,7 +188,7 @@ class DatasetWriter:
         success: object,
         extra: Mapping[str, object] | None,
         where: str,
-    ) -> dict:
+    ) -> dict[str, Any]:
         if not isinstance(instruction, str) or not instruction:
             raise DatasetError(
                 f"{where}: instruction must be a non-empty string, got {instruction!r}"
@@ -221,7 +222,7 @@ class DatasetWriter:
         }
 
 
-def _is_int(value: object) -> bool:
+def _is_int(value: object) -> TypeGuard[int | np.integer]:
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
@@ -323,7 +324,10 @@ def _episode_arrays(
         arrays[f"rgb/{name}"] = np.stack([v.rgb for v in views])  # (F, H, W, 3)
         arrays[f"depth/{name}"] = np.stack([v.depth for v in views])  # (F, H, W)
         if with_segmentation[name]:
-            arrays[f"segmentation/{name}"] = np.stack([v.segmentation for v in views])
+            # checked above: every view of this camera has a segmentation
+            arrays[f"segmentation/{name}"] = np.stack(
+                [cast(np.ndarray, v.segmentation) for v in views]
+            )
         arrays[f"intrinsics/{name}"] = np.stack([v.camera.intrinsics for v in views])
         arrays[f"extrinsics/{name}"] = np.stack([v.camera.extrinsics for v in views])
     arrays["timestamps"] = np.array([obs.timestamp for obs in frames], dtype=np.float64)

@@ -10,6 +10,7 @@ points in frame b to frame a.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 # MuJoCo cameras look along −z with +y up; OpenCV cameras look along +z with +y down. The same
 # camera body, expressed in the OpenCV axes: flip y and z.
@@ -86,10 +87,11 @@ def _axis_rotation(axis: int, angle: float) -> np.ndarray:
     return R
 
 
-def euler_xyz_to_matrix(angles: np.ndarray) -> np.ndarray:
+def euler_xyz_to_matrix(angles: npt.ArrayLike) -> np.ndarray:
     """Extrinsic x-y-z Euler angles (radians) → rotation matrix Rz(γ)·Ry(β)·Rx(α)."""
     alpha, beta, gamma = np.asarray(angles, dtype=np.float64)
-    return _axis_rotation(2, gamma) @ _axis_rotation(1, beta) @ _axis_rotation(0, alpha)
+    R: np.ndarray = _axis_rotation(2, gamma) @ _axis_rotation(1, beta) @ _axis_rotation(0, alpha)
+    return R
 
 
 def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
@@ -113,7 +115,7 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
-def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+def make_transform(rotation: npt.ArrayLike, translation: npt.ArrayLike) -> np.ndarray:
     """4×4 transform from a (3, 3) rotation and a (3,) translation in metres."""
     T = np.eye(4)
     T[:3, :3] = rotation
@@ -135,7 +137,8 @@ def invert_transform(T: np.ndarray) -> np.ndarray:
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4×4 transform to (…, 3) points."""
     points = np.asarray(points, dtype=np.float64)
-    return points @ T[:3, :3].T + T[:3, 3]
+    moved: np.ndarray = points @ T[:3, :3].T + T[:3, 3]
+    return moved
 
 
 def is_rotation(R: np.ndarray, atol: float = 1e-6) -> bool:

@@ -200,7 +200,9 @@ def encode_message(
             }
         )
         if array.nbytes:
-            payload.append(memoryview(array.reshape(-1).view(np.uint8)))  # no copy until join
+            # No copy until join. The ignore: numpy's stubs declare ndarray's buffer protocol
+            # only for Python 3.12 and later, and this package targets 3.11.
+            payload.append(memoryview(array.reshape(-1).view(np.uint8)))  # type: ignore[arg-type]
             offset += array.nbytes
 
     try:

@@ -125,6 +125,9 @@ class ArmServer:
         self._controller_alive = Watchdog(self.safety.watchdog_timeout)
         self._stop = threading.Event()
         self.tick_periods: list[float] = []  # measured seconds between ticks (for benchmarks)
+        # The loop's own count and clock, for checks that must not depend on a quiet machine:
+        self.ticks = 0  # control ticks begun; tick_periods[t - 1] (while recorded) ends tick t
+        self.watchdog_trip: tuple[int, float] | None = None  # (tick, silence in s) of the last
         self.max_recorded_periods = 100_000
 
         self._state_pub = session.declare_publisher(keys.arm_state)
@@ -403,13 +406,18 @@ class ArmServer:
         last = None
         while not self._stop.is_set():
             now = time.monotonic()
+            tick = self.ticks
+            self.ticks += 1
             if last is not None and len(self.tick_periods) < self.max_recorded_periods:
                 self.tick_periods.append(now - last)
             last = now
             self._drain_heartbeats()
             with self._lock:
-                if self._execution is not None and self._controller_alive.expired():
-                    silence = self._controller_alive.silence()
+                # Silence at this tick's own clock reading, so that a trip can be checked
+                # against the tick before it (tick_periods) without reading the clock again.
+                silence = self._controller_alive.silence(now)
+                if self._execution is not None and silence > self._controller_alive.timeout:
+                    self.watchdog_trip = (tick, silence)
                     self._execution = None
                     self._stops += 1
                     self._fault = f"watchdog: controller silent for {silence * 1000:.0f} ms"

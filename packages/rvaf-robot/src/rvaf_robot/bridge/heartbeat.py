@@ -68,10 +68,11 @@ class Watchdog:
         with self._lock:
             self._last = time.monotonic()
 
-    def silence(self) -> float:
-        """Seconds since the last feed (inf before the first)."""
+    def silence(self, now: float | None = None) -> float:
+        """Seconds since the last feed (inf before the first), at ``now`` (a ``time.monotonic``
+        reading; default: the current one)."""
         with self._lock:
-            return time.monotonic() - self._last
+            return (time.monotonic() if now is None else now) - self._last
 
     def expired(self) -> bool:
         return self.silence() > self.timeout
