@@ -16,7 +16,9 @@ BLOCK_HALF = 0.025
 
 @pytest.fixture(scope="module")
 def scene():
-    with Simulation("pick_and_lift", seed=3) as sim:
+    # A seed whose block every camera sees, the wrist camera at home included, with the block's
+    # centre inside every image: each check below applies to every camera (none skips).
+    with Simulation("pick_and_lift", seed=0) as sim:
         yield sim, sim.observe()
 
 
@@ -25,8 +27,6 @@ def test_block_pixels_back_project_onto_the_block(scene, camera: str) -> None:
     sim, observation = scene
     frame = observation.cameras[camera]
     mask = frame.segmentation == sim.body_id("block")
-    if camera == "wrist" and mask.sum() == 0:
-        pytest.skip("the block is outside the wrist camera's view at home")
     assert mask.sum() > 5, f"the block is not visible from {camera}"
     points, valid = backproject(frame.depth, frame.camera)
     block = sim.body_pose("block")
@@ -41,8 +41,9 @@ def test_the_block_centre_projects_onto_block_pixels(scene, camera: str) -> None
     frame = observation.cameras[camera]
     uv, z = project(sim.body_pose("block")[:3, 3], frame.camera)
     u, v = np.round(uv).astype(int)
-    if not (0 <= u < frame.camera.width and 0 <= v < frame.camera.height) or z <= 0:
-        pytest.skip(f"the block centre is outside the {camera} image")
+    assert z > 0, f"the block centre is behind the {camera} camera"
+    assert 0 <= u < frame.camera.width, f"the block centre is outside the {camera} image"
+    assert 0 <= v < frame.camera.height, f"the block centre is outside the {camera} image"
     window = frame.segmentation[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2]
     assert (window == sim.body_id("block")).any()
 

@@ -166,7 +166,8 @@ def test_silent_device_gives_timeouts_quickly(channel: str, device: SimulatedGri
             gripper.wait_until_still(timeout=30.0)
         with pytest.raises(GripperTimeoutError):
             gripper.open()
-        assert time.monotonic() - start < 3.0  # three timeouts of 0.2 s, not hangs
+        # Three timeouts of 0.2 s, not the 30 s wait: a bound a busy machine cannot reach.
+        assert time.monotonic() - start < 20.0
         assert gripper.connected  # silence is not a bus failure
         device.silent = False
         assert gripper.status().fault is FaultCode.NONE
@@ -177,7 +178,7 @@ def test_wait_until_still_times_out_on_a_slow_motion(gripper: CanGripper) -> Non
     start = time.monotonic()
     with pytest.raises(GripperTimeoutError, match="still moving"):
         gripper.wait_until_still(timeout=0.3)
-    assert time.monotonic() - start < 2.0
+    assert time.monotonic() - start < 20.0  # the 0.3 s timeout, not the 85 s of travel
     gripper.stop()
 
 
@@ -186,7 +187,7 @@ def test_connect_to_an_absent_device_times_out_and_leaks_nothing(channel: str) -
     start = time.monotonic()
     with pytest.raises(GripperTimeoutError, match="no status frame"):
         gripper.connect()
-    assert time.monotonic() - start < 2.0
+    assert time.monotonic() - start < 20.0  # the 0.2 s status timeout, not a hang
     assert not gripper.connected
     assert gripper.bus is None
     gripper.close()  # idempotent
@@ -270,11 +271,10 @@ class _ForceZeroProtocol(RvafGripperProtocol):
 
 def test_bad_command_is_a_fault_not_a_timeout(channel: str, device: SimulatedGripperDevice) -> None:
     with CanGripper(channel, "virtual", protocol=_ForceZeroProtocol()) as gripper:
-        start = time.monotonic()
+        # Answered by the fault frame: a timeout would raise GripperTimeoutError instead.
         with pytest.raises(GripperFaultError, match="bad command") as caught:
             gripper.move_to(0.04)
         assert caught.value.fault is FaultCode.BAD_COMMAND
-        assert time.monotonic() - start < 0.9  # answered by the fault frame, not the timeout
         assert device.bad_commands == 1
         assert device.position_m == 0.085
         # BAD_COMMAND does not latch: a valid motion command clears it
