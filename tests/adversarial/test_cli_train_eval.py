@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
 import torch
-from cli_refusals import RVAF, SYS_DIR, Outcome, assert_refused, run_in_process
+from cli_refusals import SYS_DIR, Outcome, assert_refused, run_in_process
+from cli_runner import rvaf
 
 
 @pytest.fixture
@@ -179,21 +179,23 @@ def test_refusals_are_one_line_from_the_real_command(
 ) -> None:
     """The same refusals through `python -m rvaf_cli`: the real exit code and stderr (no log
     line or progress bar before the error)."""
-    trained = subprocess.run(
-        [*RVAF, "train", "--data", collected_dataset, "--out", tmp_path / "x", "--device", "tpu"],
-        capture_output=True,
-        text=True,
+    trained = rvaf(
+        "train",
+        "--data",
+        collected_dataset,
+        "--out",
+        tmp_path / "x",
+        "--device",
+        "tpu",
         timeout=300,
     )
     assert_refused(Outcome(trained.returncode, trained.stdout, trained.stderr), "'tpu'")
     assert not (tmp_path / "x").exists()
     (tmp_path / "ckpt").mkdir()
     (tmp_path / "ckpt" / "config.json").write_text("[]")
-    evaluated = subprocess.run(
-        [*RVAF, "eval", "--checkpoint", tmp_path / "ckpt", "--tasks", "reach_target",
-         "--out", tmp_path / "eval"],
-        capture_output=True,
-        text=True,
+    evaluated = rvaf(
+        "eval", "--checkpoint", tmp_path / "ckpt", "--tasks", "reach_target",
+         "--out", tmp_path / "eval",
         timeout=300,
     )  # fmt: skip
     assert_refused(

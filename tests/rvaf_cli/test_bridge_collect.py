@@ -5,20 +5,17 @@ single-camera dataset trains and evaluates like a four-camera one."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_runner import rvaf_ok
 
 from rvaf_cli.bridge_collect import collect_sim_over_bridge
 from rvaf_core.dataset_reader import Dataset
 from rvaf_core.seeds import episode_seed
 from rvaf_sim.camera_rig import CAMERA_NAMES
 from rvaf_sim.recording import record_demonstration
-
-RVAF = [sys.executable, "-m", "rvaf_cli"]
 
 
 def _rotation_angle(q1: np.ndarray, q2: np.ndarray) -> float:
@@ -99,8 +96,7 @@ def test_a_single_camera_dataset_trains_and_evaluates(tmp_path: Path) -> None:
         ],
     ]
     for command in steps:
-        result = subprocess.run([*RVAF, *command], capture_output=True, text=True, timeout=600)
-        assert result.returncode == 0, f"{command[0]}: {result.stderr[-3000:]}"
+        rvaf_ok(*command)
     assert Dataset(data).cameras == ("front",)
     training = json.loads((run / "checkpoint" / "training.json").read_text())
     assert training["cameras"] == ["front"]
@@ -155,8 +151,7 @@ def test_a_model_learns_from_bridge_recordings_like_from_sim_recordings(tmp_path
                 "0",
             ],
         ):
-            result = subprocess.run([*RVAF, *command], capture_output=True, text=True, timeout=600)
-            assert result.returncode == 0, f"{name} {command[0]}: {result.stderr[-3000:]}"
+            rvaf_ok(*command)
         curves[name] = _losses(run)
     for name, curve in curves.items():
         print(name, np.round(curve, 2).tolist())

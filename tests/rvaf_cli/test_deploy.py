@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from cli_runner import rvaf, rvaf_background, rvaf_ok
 
 from rvaf_robot.arm.zenoh_arm import ZenohArm
 from rvaf_robot.bridge.keys import RobotKeys
@@ -26,7 +26,6 @@ from rvaf_robot.deploy import DeployConfig, run_deploy
 from rvaf_robot.kinematics import ArmKinematics
 from rvaf_sim.sim_robot import SimRobot
 
-RVAF = [sys.executable, "-m", "rvaf_cli"]
 CAMERAS = ("front", "left_shoulder", "right_shoulder", "wrist")
 
 
@@ -59,22 +58,17 @@ def test_run_deploy_with_the_served_expert_solves_pick_and_lift() -> None:
 
 
 def test_rvaf_deploy_cli_with_the_expert_completes_reach_target() -> None:
-    run = subprocess.run(
-        [
-            *RVAF,
-            "deploy",
-            "--robot",
-            "sim",
-            "--expert",
-            "--task",
-            "reach_target",
-            "--seed",
-            "1000007",
-            "--max-steps",
-            "4",
-        ],
-        capture_output=True,
-        text=True,
+    run = rvaf(
+        "deploy",
+        "--robot",
+        "sim",
+        "--expert",
+        "--task",
+        "reach_target",
+        "--seed",
+        "1000007",
+        "--max-steps",
+        "4",
         timeout=300,
     )
     assert run.returncode == 0, run.stderr[-3000:]
@@ -102,26 +96,20 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "cpu",
         ],
     ):
-        run = subprocess.run([*RVAF, *command], capture_output=True, text=True, timeout=600)
-        assert run.returncode == 0, run.stderr[-3000:]
+        rvaf_ok(*command)
     return root / "train" / "checkpoint"
 
 
 @pytest.mark.slow
 def test_rvaf_deploy_runs_a_checkpoint_locally(tiny_checkpoint: Path) -> None:
-    run = subprocess.run(
-        [
-            *RVAF,
-            "deploy",
-            "--robot",
-            "sim",
-            "--checkpoint",
-            str(tiny_checkpoint),
-            "--max-steps",
-            "2",
-        ],
-        capture_output=True,
-        text=True,
+    run = rvaf(
+        "deploy",
+        "--robot",
+        "sim",
+        "--checkpoint",
+        str(tiny_checkpoint),
+        "--max-steps",
+        "2",
         timeout=300,
     )
     assert run.returncode == 0, run.stderr[-3000:]
@@ -133,12 +121,7 @@ def test_rvaf_deploy_runs_a_checkpoint_locally(tiny_checkpoint: Path) -> None:
 @pytest.fixture
 def policy_server(tiny_checkpoint: Path) -> Iterator[str]:
     endpoint = free_loopback_endpoint()
-    server = subprocess.Popen(
-        [*RVAF, "serve", "--checkpoint", str(tiny_checkpoint), "--listen", endpoint],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    server = rvaf_background("serve", "--checkpoint", tiny_checkpoint, "--listen", endpoint)
     assert server.stdout is not None
     line = server.stdout.readline()
     assert "serving" in line, server.stderr.read() if server.stderr else line
@@ -158,23 +141,29 @@ def policy_server(tiny_checkpoint: Path) -> Iterator[str]:
 @pytest.mark.slow
 def test_rvaf_deploy_through_rvaf_serve(policy_server: str) -> None:
     started = time.monotonic()
-    run = subprocess.run(
-        [*RVAF, "deploy", "--robot", "sim", "--policy-endpoint", policy_server, "--max-steps", "2"],
-        capture_output=True,
-        text=True,
+    run = rvaf_ok(
+        "deploy",
+        "--robot",
+        "sim",
+        "--policy-endpoint",
+        policy_server,
+        "--max-steps",
+        "2",
         timeout=300,
     )
-    assert run.returncode == 0, run.stderr[-3000:]
     assert f"policy: remote policy server at {policy_server}" in run.stdout
     assert "step 2:" in run.stdout
     assert time.monotonic() - started < 300
 
 
 def test_deploy_refuses_contradictory_policy_choices(tmp_path: Path) -> None:
-    run = subprocess.run(
-        [*RVAF, "deploy", "--robot", "sim", "--expert", "--checkpoint", str(tmp_path)],
-        capture_output=True,
-        text=True,
+    run = rvaf(
+        "deploy",
+        "--robot",
+        "sim",
+        "--expert",
+        "--checkpoint",
+        str(tmp_path),
         timeout=60,
     )
     assert run.returncode != 0

@@ -3,43 +3,35 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_runner import rvaf, rvaf_ok
 
 from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport
-
-RVAF = [sys.executable, "-m", "rvaf_cli"]
 
 
 @pytest.fixture(scope="module")
 def quickstart_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     out = tmp_path_factory.mktemp("qs") / "run"
-    result = subprocess.run(
-        [
-            *RVAF,
-            "quickstart",
-            "--out",
-            str(out),
-            "--tasks",
-            "reach_target",
-            "--episodes",
-            "2",
-            "--preset",
-            "tiny",
-            "--steps",
-            "3",
-            "--eval-episodes",
-            "1",
-            "--max-steps",
-            "1",
-            "--workers",
-            "1",
-        ],
-        capture_output=True,
-        text=True,
+    result = rvaf(
+        "quickstart",
+        "--out",
+        str(out),
+        "--tasks",
+        "reach_target",
+        "--episodes",
+        "2",
+        "--preset",
+        "tiny",
+        "--steps",
+        "3",
+        "--eval-episodes",
+        "1",
+        "--max-steps",
+        "1",
+        "--workers",
+        "1",
         timeout=600,
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -71,25 +63,20 @@ def test_quickstart_writes_everything_it_announces(quickstart_run: tuple[Path, s
 @pytest.mark.slow
 def test_eval_command_prints_the_table(quickstart_run: tuple[Path, str], tmp_path: Path) -> None:
     out, _ = quickstart_run
-    result = subprocess.run(
-        [
-            *RVAF,
-            "eval",
-            "--checkpoint",
-            str(out / "train" / "checkpoint"),
-            "--tasks",
-            "reach_target",
-            "--episodes",
-            "2",
-            "--runs",
-            "2",
-            "--max-steps",
-            "1",
-            "--out",
-            str(tmp_path / "eval"),
-        ],
-        capture_output=True,
-        text=True,
+    result = rvaf(
+        "eval",
+        "--checkpoint",
+        str(out / "train" / "checkpoint"),
+        "--tasks",
+        "reach_target",
+        "--episodes",
+        "2",
+        "--runs",
+        "2",
+        "--max-steps",
+        "1",
+        "--out",
+        str(tmp_path / "eval"),
         timeout=600,
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -129,7 +116,6 @@ def test_report_means_and_stds_over_runs() -> None:
 def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
     out = tmp_path / "ablation"
     command = [
-        *RVAF,
         "ablate",
         "--out",
         str(out),
@@ -150,8 +136,7 @@ def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
         "--attention-episodes",
         "1",
     ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=900)
-    assert result.returncode == 0, result.stderr[-3000:]
+    result = rvaf_ok(*command, timeout=900)
     rows = json.loads((out / "ablation.json").read_text())
     assert [r["variant"] for r in rows] == ["amp", "amp_no_cmrr", "standard"]
     for row in rows:
@@ -169,14 +154,13 @@ def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
     record = json.loads(saved.read_text())
     record["result"]["success"] = 0.123
     saved.write_text(json.dumps(record))
-    again = subprocess.run(command, capture_output=True, text=True, timeout=900)
-    assert again.returncode == 0, again.stderr[-3000:]
+    again = rvaf_ok(*command, timeout=900)
     rows = json.loads((out / "ablation.json").read_text())
     assert rows[2]["success_mean"] == pytest.approx(0.123)
     assert "train:" not in again.stderr  # no progress bar of a training
 
     # A result written under other settings is refused, not mixed into the table.
     other = [*command[:-8], "--steps", "3", *command[-6:]]
-    refused = subprocess.run(other, capture_output=True, text=True, timeout=900)
+    refused = rvaf(*other, timeout=900)
     assert refused.returncode != 0
     assert "other settings" in refused.stderr

@@ -6,28 +6,22 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_runner import rvaf
 
 from rvaf_model.sam2_weights import save_random_encoder
-
-RVAF = [sys.executable, "-m", "rvaf_cli"]
-
-
-def _rvaf(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*RVAF, *args], capture_output=True, text=True, timeout=600)
 
 
 @pytest.mark.slow
 def test_train_and_eval_tiny_plus(tmp_path: Path) -> None:
     data, run, encoder = tmp_path / "data", tmp_path / "run", tmp_path / "sam2"
-    collected = _rvaf("collect", "--tasks", "reach_target", "--episodes", "1", "--out", str(data))
+    collected = rvaf("collect", "--tasks", "reach_target", "--episodes", "1", "--out", str(data))
     assert collected.returncode == 0, collected.stderr[-3000:]
     save_random_encoder(encoder)  # a tiny SAM2 of the real classes, via save_pretrained
 
-    trained = _rvaf(
+    trained = rvaf(
         "train",
         "--data",
         str(data),
@@ -50,7 +44,7 @@ def test_train_and_eval_tiny_plus(tmp_path: Path) -> None:
     assert record["weights"] == str(encoder.resolve())
 
     def evaluate(*extra: str) -> subprocess.CompletedProcess[str]:
-        return _rvaf(
+        return rvaf(
             "eval",
             "--checkpoint",
             str(checkpoint),

@@ -8,16 +8,14 @@ one another under ``--import-mode=importlib``).
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from cli_runner import rvaf
 from typer.testing import CliRunner
 
 from rvaf_cli.app import app
 
-RVAF = [sys.executable, "-m", "rvaf_cli"]
 SYS_DIR = Path("/sys")  # a file system that refuses new entries, even to root
 
 
@@ -36,11 +34,7 @@ def run_in_process(*args: object) -> Outcome:
 
 
 def run_subprocess(*args: object, timeout: float = 120) -> Outcome:
-    # os.environ as it is: a PYTHONPATH set to run this suite against other code reaches the
-    # child too.
-    result = subprocess.run(
-        [*RVAF, *(str(a) for a in args)], capture_output=True, text=True, timeout=timeout
-    )
+    result = rvaf(*args, timeout=timeout)
     return Outcome(result.returncode, result.stdout, result.stderr)
 
 
