@@ -7,7 +7,7 @@ import torch
 
 from ampattention.attend import differential_maps_reference
 from ampattention.cmrr import cmrr_hinge
-from ampattention.shared_softmax import differential_pairs_shared_softmax
+from ampattention.shared_softmax import _Settings, _tile_rows, differential_pairs_shared_softmax
 from ampattention.shared_softmax_blocks import Blocks
 
 B, H, N, M, E = 3, 3, 37, 29, 8
@@ -201,3 +201,25 @@ def test_blocks_of_few_pairs_within_and_across_batch_elements(
     assert plan.pairs == pairs_per_block
     q, k, v, lam = _inputs()
     _check(q, k, v, lam, mask=_masks(N, M)["per_map"], block_rows=16)
+
+
+def test_the_kernels_settings_refuse_tiles_without_rows() -> None:
+    """``compiled_core`` chooses the core; ``tile_rows`` sizes its tiles, never zero."""
+    fields = {
+        "lam": 0.4,
+        "is_causal": False,
+        "blocks": Blocks.plan(pairs=2, queries=4, keys=4),
+        "batch": 1,
+        "out_dtype": torch.float32,
+        "with_cmrr": False,
+        "with_norm": False,
+        "norm_eps": 1e-5,
+        "output_scale": 1.0,
+        "compiled_core": True,
+    }
+    assert _Settings(**fields, tile_rows=16).tile_rows == 16
+    with pytest.raises(ValueError, match="tile_rows must be a positive row count, got 0"):
+        _Settings(**fields, tile_rows=0)
+    assert _tile_rows(queries=0, keys=5) == 1  # an empty query still plans a valid tile
+    assert _tile_rows(queries=1000, keys=1 << 20) == 16
+    assert _tile_rows(queries=10, keys=100) == 10
