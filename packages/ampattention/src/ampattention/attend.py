@@ -12,9 +12,9 @@ layer's default fast path is instead the kernel of ``shared_softmax.py``):
 Differential attention needs, for every pair h, two softmax maps P(2h), P(2h+1) of half-head
 width applied to one shared value of full width 2e. Fused kernels differ in what they accept:
 
-* ``"pad_qk"`` (the layer's fast path off the CPU): q and k are zero-padded from width e to 2e
-  so that query, key and value share one head width, which every fused kernel (the CPU flash
-  kernel included) accepts.
+* ``"pad_qk"`` (the layer's ``kernel="sdpa_pad_qk"``, its fast path off the CPU): q and k are
+  zero-padded from width e to 2e so that query, key and value share one head width, which
+  every fused kernel (the CPU flash kernel included) accepts.
   Zero channels add nothing to q·k, the scale is passed explicitly as 1/√e, and each softmax is
   computed once for the full-width value: one kernel call for all 2H maps.
 * ``"full_value"``: q and k stay at width e and the value at 2e. Only kernels that allow a
