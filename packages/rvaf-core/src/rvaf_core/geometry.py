@@ -182,6 +182,7 @@ def check_rigid_transform(matrix: object, what: str) -> np.ndarray:
         raise RigidTransformError(
             f"{what} must be a rigid 4×4 transform: it is not an array of numbers"
         ) from None
+    problem: str | None
     if T.shape != (4, 4):
         problem = f"its shape is {T.shape}"
     elif not np.all(np.isfinite(T)):
