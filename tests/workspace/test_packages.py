@@ -5,19 +5,10 @@ from __future__ import annotations
 import subprocess
 import sys
 import tomllib
-from pathlib import Path
 
 import pytest
+from workspace_packages import PACKAGES, ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = {
-    "ampattention": "ampattention",
-    "rvaf-core": "rvaf_core",
-    "rvaf-robot": "rvaf_robot",
-    "rvaf-sim": "rvaf_sim",
-    "rvaf-model": "rvaf_model",
-    "rvaf-cli": "rvaf_cli",
-}
 # The allowed direction of dependencies between workspace packages (docs/ARCHITECTURE.md).
 ALLOWED = {
     "ampattention": set(),

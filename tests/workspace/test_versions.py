@@ -10,16 +10,8 @@ from importlib.metadata import version
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-DISTRIBUTIONS = {
-    "ampattention": "ampattention",
-    "rvaf-core": "rvaf_core",
-    "rvaf-robot": "rvaf_robot",
-    "rvaf-sim": "rvaf_sim",
-    "rvaf-model": "rvaf_model",
-    "rvaf-cli": "rvaf_cli",
-}
+from workspace_packages import PACKAGES as DISTRIBUTIONS
+from workspace_packages import ROOT
 
 
 def _declared_version(pyproject: Path) -> str:
