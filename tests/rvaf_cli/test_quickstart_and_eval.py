@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from cli_runner import rvaf, rvaf_ok
 
+from rvaf_core.seeds import TEST_SEEDS, VAL_SEEDS
 from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport
 
 
@@ -57,7 +58,8 @@ def test_quickstart_writes_everything_it_announces(quickstart_run: tuple[Path, s
     results = json.loads((out / "eval" / "results.json").read_text())
     assert set(results["summary"]) == {"reach_target", "overall"}
     seeds = [e["seed"] for e in results["episodes"]]
-    assert all(seed >= 1_000_000 for seed in seeds)  # evaluation seeds, never training ones
+    assert results["config"]["split"] == "test"  # the quickstart reports on test episodes
+    assert all(seed in TEST_SEEDS for seed in seeds)
 
 
 @pytest.mark.slow
@@ -81,9 +83,28 @@ def test_eval_command_prints_the_table(quickstart_run: tuple[Path, str], tmp_pat
     )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "| **overall** |" in result.stdout
-    episodes = json.loads((tmp_path / "eval" / "results.json").read_text())["episodes"]
+    results = json.loads((tmp_path / "eval" / "results.json").read_text())
+    episodes = results["episodes"]
     assert len(episodes) == 4
     assert {e["run"] for e in episodes} == {0, 1}
+    assert results["config"]["split"] == "test"  # the default: reported figures
+    assert all(e["seed"] in TEST_SEEDS for e in episodes)
+    assert "unseen test episodes" in result.stdout
+
+
+@pytest.mark.slow
+def test_eval_on_the_validation_split(quickstart_run: tuple[Path, str], tmp_path: Path) -> None:
+    out, _ = quickstart_run
+    checkpoint = str(out / "train" / "checkpoint")
+    result = rvaf_ok(
+        "eval", "--checkpoint", checkpoint, "--tasks", "reach_target", "--episodes", "1",
+        "--runs", "1", "--max-steps", "1", "--split", "val", "--out", str(tmp_path / "eval"),
+        timeout=600,
+    )  # fmt: skip
+    assert "unseen val episodes" in result.stdout
+    results = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert results["config"]["split"] == "val"
+    assert all(e["seed"] in VAL_SEEDS for e in results["episodes"])
 
 
 def test_report_means_and_stds_over_runs() -> None:

@@ -4,10 +4,11 @@ such, is the reference that must succeed, and a policy that raises fails only it
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from rvaf_core.seeds import EVAL_SEEDS, TRAIN_SEEDS
+from rvaf_core.seeds import TEST_SEEDS, TRAIN_SEEDS, VAL_SEEDS
 from rvaf_core.types import KeyframeAction, Observation
-from rvaf_sim.evaluation import evaluation_seeds, run_policy_episode
+from rvaf_sim.evaluation import EvalConfig, evaluation_seeds, run_policy_episode
 from rvaf_sim.simulation import Simulation
 
 
@@ -35,11 +36,30 @@ class CrashingPolicy:
         raise RuntimeError("boom")
 
 
-def test_evaluation_seeds_are_unseen() -> None:
+def test_evaluation_seeds_are_unseen_and_test_by_default() -> None:
     seeds = evaluation_seeds(25, run=3)
     assert len(set(seeds)) == 25
-    assert all(s in EVAL_SEEDS and s not in TRAIN_SEEDS for s in seeds)
+    assert all(s in TEST_SEEDS and s not in TRAIN_SEEDS for s in seeds)
     assert set(seeds).isdisjoint(evaluation_seeds(25, run=2))
+    assert EvalConfig(tasks=("reach_target",)).split == "test"
+
+
+def test_validation_and_test_episodes_never_meet() -> None:
+    validation = set(evaluation_seeds(100, run=0, split="val"))
+    test = set(evaluation_seeds(100, run=0, split="test"))
+    assert validation <= set(VAL_SEEDS)
+    assert test <= set(TEST_SEEDS)
+    assert validation.isdisjoint(test)
+    assert validation.isdisjoint(TRAIN_SEEDS)
+    assert test.isdisjoint(TRAIN_SEEDS)
+
+
+@pytest.mark.parametrize("split", ["train", "eval", ""])
+def test_an_evaluation_on_anything_but_val_or_test_is_refused(split: str) -> None:
+    with pytest.raises(ValueError, match="evaluation split"):
+        EvalConfig(tasks=("reach_target",), split=split)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="evaluation split"):
+        evaluation_seeds(1, split=split)  # type: ignore[arg-type]
 
 
 def test_the_wrapped_expert_succeeds_in_closed_loop() -> None:

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.policy import Policy
-from rvaf_core.seeds import episode_seed
+from rvaf_core.seeds import EvalSplit, check_eval_split, episode_seed
 from rvaf_sim.recording import StreamRecorder
 from rvaf_sim.simulation import SimConfig, Simulation
 from rvaf_sim.video import write_mp4
@@ -87,9 +87,11 @@ def run_policy_episode(
     return EpisodeResult(task, seed, instruction, success, steps, reason, video=video)
 
 
-def evaluation_seeds(episodes: int, run: int = 0) -> list[int]:
-    """Seeds of ``episodes`` unseen episodes for evaluation run ``run`` (never training seeds)."""
-    return [episode_seed("eval", index, offset=run * episodes) for index in range(episodes)]
+def evaluation_seeds(episodes: int, run: int = 0, split: EvalSplit = "test") -> list[int]:
+    """Seeds of ``episodes`` unseen episodes of ``split`` ('val' to choose recipes on, 'test'
+    to report) for evaluation run ``run``; never training seeds."""
+    split = check_eval_split(split)
+    return [episode_seed(split, index, offset=run * episodes) for index in range(episodes)]
 
 
 @dataclass(frozen=True)
@@ -99,9 +101,11 @@ class EvalConfig:
     runs: int = 4  # the paper: 4
     max_steps: int = MAX_STEPS
     video: bool = False  # an mp4 per episode
+    split: EvalSplit = "test"  # 'val' for choosing recipes; 'test' (reported) by default
     sim: SimConfig = field(default_factory=SimConfig)
 
     def __post_init__(self) -> None:
+        check_eval_split(self.split)
         if not self.tasks or self.episodes < 1 or self.runs < 1 or self.max_steps < 1:
             raise ValueError(
                 f"need tasks and episodes, runs, max_steps >= 1; got {self.tasks}, "
@@ -132,8 +136,8 @@ class EvalReport:
 
     def markdown(self) -> str:
         lines = [
-            f"Success rate (%), {self.config.episodes} unseen episodes × {self.config.runs} "
-            "runs per task, mean ± std over runs",
+            f"Success rate (%), {self.config.episodes} unseen {self.config.split} episodes × "
+            f"{self.config.runs} runs per task, mean ± std over runs",
             "",
             "| task | success % |",
             "|---|---:|",
@@ -171,7 +175,7 @@ def evaluate(
         (run, task, seed)
         for run in range(config.runs)
         for task in config.tasks
-        for seed in evaluation_seeds(config.episodes, run)
+        for seed in evaluation_seeds(config.episodes, run, config.split)
     ]
     results: list[EpisodeResult] = []
     bar = tqdm(jobs, desc="evaluate", unit="episode", disable=not progress)

@@ -9,6 +9,16 @@ from typing import Annotated
 import typer
 
 from rvaf_cli.commands.sim_commands import split_names
+from rvaf_cli.errors import fail
+from rvaf_core.seeds import EvalSplit, check_eval_split
+
+
+def evaluation_split(name: str) -> EvalSplit:
+    """``--split``'s value, or a one-line refusal naming the evaluation splits."""
+    try:
+        return check_eval_split(name)
+    except ValueError as error:
+        fail(str(error))
 
 
 def eval_command(
@@ -18,6 +28,13 @@ def eval_command(
     episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 25,
     runs: Annotated[int, typer.Option("--runs", min=1)] = 4,
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 25,
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split",
+            help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
+        ),
+    ] = "test",
     video: Annotated[bool, typer.Option("--video", help="An mp4 per episode.")] = False,
     device: Annotated[str, typer.Option("--device")] = "cpu",
     encoder_weights: Annotated[
@@ -29,7 +46,7 @@ def eval_command(
     ] = None,
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
-    from rvaf_cli.errors import fail, refused
+    from rvaf_cli.errors import refused
     from rvaf_model.checkpoint.files import CheckpointError
     from rvaf_model.checkpoint.training_state import training_cameras
     from rvaf_model.encoders.sam2_weights import Sam2WeightsError
@@ -50,7 +67,12 @@ def eval_command(
         for name in names:
             get_task(name)
         config = EvalConfig(
-            tasks=tuple(names), episodes=episodes, runs=runs, max_steps=max_steps, video=video
+            tasks=tuple(names),
+            episodes=episodes,
+            runs=runs,
+            max_steps=max_steps,
+            video=video,
+            split=evaluation_split(split),
         )
     except (UnknownTaskError, ValueError) as error:
         fail(str(error))
@@ -84,6 +106,13 @@ def quickstart_command(
     preset: Annotated[str, typer.Option("--preset")] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split",
+            help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
+        ),
+    ] = "test",
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
     workers: Annotated[int, typer.Option("--workers", min=1)] = 2,
     video: Annotated[bool, typer.Option("--video/--no-video")] = True,
@@ -98,6 +127,7 @@ def quickstart_command(
         preset=preset,
         steps=steps,
         eval_episodes=eval_episodes,
+        eval_split=evaluation_split(split),
         max_steps=max_steps,
         workers=workers,
         video=video,
@@ -125,6 +155,13 @@ def ablate_command(
     preset: Annotated[str, typer.Option("--preset")] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split",
+            help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
+        ),
+    ] = "test",
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
     attention_episodes: Annotated[int, typer.Option("--attention-episodes", min=1)] = 3,
 ) -> None:
@@ -147,6 +184,7 @@ def ablate_command(
         preset=preset,
         steps=steps,
         eval_episodes=eval_episodes,
+        eval_split=evaluation_split(split),
         max_steps=max_steps,
         attention_episodes=attention_episodes,
     )

@@ -16,6 +16,7 @@ import numpy as np
 
 from rvaf_cli.workflows.quickstart import DEFAULT_TASKS, collect_demonstrations
 from rvaf_core.atomic_files import write_bytes_atomic, write_json_atomic
+from rvaf_core.seeds import EvalSplit, check_eval_split
 
 VARIANTS = ("amp", "amp_no_cmrr", "standard")
 RESULT_FILE = "result.json"
@@ -32,10 +33,14 @@ class AblationConfig:
     preset: str = "quickstart"
     steps: int | None = None
     eval_episodes: int = 10  # unseen episodes per task (the same for every row)
+    eval_split: EvalSplit = "test"  # 'val' when the ablation chooses a recipe, 'test' to report
     max_steps: int = 10
     attention_episodes: int = 3  # unseen episodes per task for TRR/TIR
     workers: int = 2
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_eval_split(self.eval_split)  # before any collecting or training, not after
 
 
 def run_ablation(config: AblationConfig) -> list[dict]:
@@ -64,6 +69,7 @@ def run_settings(config: AblationConfig, variant: str, seed: int) -> dict:
         "preset": config.preset,
         "steps": config.steps,
         "eval_episodes": config.eval_episodes,
+        "eval_split": config.eval_split,
         "max_steps": config.max_steps,
         "attention_episodes": config.attention_episodes,
     }
@@ -101,7 +107,11 @@ def _run_once(config: AblationConfig, data: Path, variant: str, seed: int) -> di
     report = evaluate(
         policy,
         EvalConfig(
-            tasks=config.tasks, episodes=config.eval_episodes, runs=1, max_steps=config.max_steps
+            tasks=config.tasks,
+            episodes=config.eval_episodes,
+            runs=1,
+            max_steps=config.max_steps,
+            split=config.eval_split,
         ),
         out=run / "eval",
         progress=config.progress,
@@ -109,7 +119,7 @@ def _run_once(config: AblationConfig, data: Path, variant: str, seed: int) -> di
     focus = attention_focus(
         policy,
         config.tasks,
-        evaluation_seeds(config.attention_episodes),
+        evaluation_seeds(config.attention_episodes, split=config.eval_split),
         figure_dir=run / "attention",
     )
     summary = report.summary()
@@ -155,7 +165,7 @@ def ablation_markdown(config: AblationConfig, rows: list[dict]) -> str:
     lines = [
         f"Tasks {', '.join(config.tasks)}; {config.episodes} demos per task; preset "
         f"{config.preset}; training seeds {list(config.seeds)}; {config.eval_episodes} unseen "
-        "episodes per task.",
+        f"{config.eval_split} episodes per task.",
         "",
         "| attention | success % (mean ± std over seeds) | TRR | TIR | TRR/TIR | train time s |",
         "|---|---:|---:|---:|---:|---:|",

@@ -10,6 +10,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from rvaf_core.seeds import EvalSplit, check_eval_split
+
 DEFAULT_TASKS = ("reach_target", "pick_and_lift", "open_drawer")
 
 
@@ -21,11 +23,15 @@ class QuickstartConfig:
     preset: str = "quickstart"
     steps: int | None = None  # training steps (the preset's when None)
     eval_episodes: int = 10  # unseen episodes per task
+    eval_split: EvalSplit = "test"  # the reported figure: test episodes, never chosen on
     eval_runs: int = 1
     max_steps: int = 10  # keyframe steps per evaluation episode
     workers: int = 2
     video: bool = True  # an mp4 per evaluation episode
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_eval_split(self.eval_split)  # before any collecting or training, not after
 
 
 @dataclass(frozen=True)
@@ -90,6 +96,7 @@ def run_quickstart(config: QuickstartConfig) -> QuickstartResult:
             runs=config.eval_runs,
             max_steps=config.max_steps,
             video=config.video,
+            split=config.eval_split,
         ),
         out=evaluation,
         progress=config.progress,
