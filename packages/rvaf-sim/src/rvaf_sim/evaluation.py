@@ -14,7 +14,7 @@ import json
 import logging
 import statistics
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from tqdm import tqdm
 from rvaf_core.atomic_files import write_bytes_atomic
 from rvaf_core.policy import Policy
 from rvaf_core.seeds import EvalSplit, check_eval_split, episode_seed
+from rvaf_sim.failure_analysis import FAILURE_CLASSES, EpisodeRecorder, KeyframeStep
 from rvaf_sim.recording import StreamRecorder
 from rvaf_sim.simulation import SimConfig, Simulation
 from rvaf_sim.video import write_mp4
@@ -41,6 +42,8 @@ class EpisodeResult:
     reason: str = ""  # why it failed, when it did
     run: int = 0
     video: str | None = None
+    failure: str = ""  # its class (rvaf_sim.failure_analysis.FAILURE_CLASSES), when it failed
+    keyframes: tuple[KeyframeStep, ...] = ()  # every step: predicted vs the expert's keyframe
 
 
 def run_policy_episode(
@@ -58,17 +61,21 @@ def run_policy_episode(
         if video_path is not None:
             recorder = StreamRecorder(round(sim.config.control_rate_hz / sim.config.record_rate_hz))
             sim.add_tick_listener(recorder)
+        analysis = EpisodeRecorder.for_episode(sim)
         policy.reset()
         instruction = sim.instruction()
-        reason, success, steps = "", False, 0
+        reason, success, steps, raised = "", False, 0, False
         while steps < max_steps:
             steps += 1
             try:
                 action = policy.predict(sim.observe(), instruction)
             except Exception as error:  # a crashing policy fails its episode, not the run
                 reason = f"policy raised {type(error).__name__}: {error}"
+                raised = True
                 break
+            analysis.before_execution(action)
             result = sim.execute(action)
+            analysis.after_execution(result)
             if not result.reached:
                 reason = result.reason
             if sim.is_success():
@@ -84,7 +91,18 @@ def run_policy_episode(
                 sim.observe_state(s.qpos, s.qvel).cameras[camera].rgb for s in recorder.states
             ]
             video = str(write_mp4(video_path, frames, fps=sim.config.record_rate_hz))
-    return EpisodeResult(task, seed, instruction, success, steps, reason, video=video)
+    failure = analysis.classify(success=success, policy_raised=raised)
+    return EpisodeResult(
+        task,
+        seed,
+        instruction,
+        success,
+        steps,
+        reason,
+        video=video,
+        failure=failure,
+        keyframes=tuple(analysis.steps),
+    )
 
 
 def evaluation_seeds(episodes: int, run: int = 0, split: EvalSplit = "test") -> list[int]:
@@ -134,6 +152,32 @@ class EvalReport:
         rows["overall"] = _mean_std(self.overall_rates())
         return rows
 
+    def failures(self) -> dict[str, dict[str, int]]:
+        """Failed episodes per task (and "all") by failure class, over every run."""
+        table = {t: dict.fromkeys(FAILURE_CLASSES, 0) for t in (*self.config.tasks, "all")}
+        for episode in self.episodes:
+            if not episode.success:
+                table[episode.task][episode.failure] += 1
+                table["all"][episode.failure] += 1
+        return table
+
+    def failures_markdown(self) -> str:
+        """The failure classes that occurred, one column each, a row per task."""
+        table = self.failures()
+        seen = [c for c in FAILURE_CLASSES if table["all"][c]]
+        if not seen:
+            return "No failures.\n"
+        lines = [
+            "Failed episodes by class (rvaf_sim.failure_analysis), all runs",
+            "",
+            "| task | " + " | ".join(seen) + " |",
+            "|---|" + "---:|" * len(seen),
+        ]
+        for task, row in table.items():
+            label = f"**{task}**" if task == "all" else task
+            lines.append(f"| {label} | " + " | ".join(str(row[c]) for c in seen) + " |")
+        return "\n".join(lines) + "\n"
+
     def markdown(self) -> str:
         lines = [
             f"Success rate (%), {self.config.episodes} unseen {self.config.split} episodes × "
@@ -152,11 +196,12 @@ class EvalReport:
         data = {
             "config": {**asdict(self.config), "sim": None},
             "summary": self.summary(),
+            "failures": self.failures(),
             "episodes": [asdict(e) for e in self.episodes],
         }
         json_path, md_path = out / "results.json", out / "results.md"
         write_bytes_atomic(json_path, json.dumps(data, indent=2).encode())
-        write_bytes_atomic(md_path, self.markdown().encode())
+        write_bytes_atomic(md_path, (self.markdown() + "\n" + self.failures_markdown()).encode())
         return json_path, md_path
 
 
@@ -189,8 +234,10 @@ def evaluate(
             )
         except Exception as error:  # a crash of the simulation fails the episode only
             logger.exception("episode %s seed %d crashed", task, seed)
-            result = EpisodeResult(task, seed, "", False, 0, f"crashed: {error!r}")
-        results.append(EpisodeResult(**{**asdict(result), "run": run}))
+            result = EpisodeResult(
+                task, seed, "", False, 0, f"crashed: {error!r}", failure="sim_crash"
+            )
+        results.append(replace(result, run=run))
         done = [r.success for r in results]
         bar.set_postfix(success=f"{np.mean(done) * 100:.0f}%")
     report = EvalReport(config, results)

@@ -76,6 +76,7 @@ class ExecutionResult:
     orientation_error: float  # radians, at the end
     collided: bool  # the arm touched the scene although the action forbade contact
     reason: str = ""  # why it was not reached ("" when reached)
+    unreachable: bool = False  # no joint configuration reaches the pose (the arm did not move)
 
 
 @cache
@@ -167,6 +168,27 @@ class Simulation:
         T[:3, 3] = self.data.site_xpos[self._tool_site]
         return T
 
+    def object_bodies(self) -> tuple[str, ...]:
+        """Names of the bodies that are not the robot or the world: the task's objects."""
+        return tuple(
+            self.model.body(body).name
+            for body in range(1, self.model.nbody)
+            if body not in self._robot_bodies
+        )
+
+    def nearest_object(self, point: np.ndarray) -> tuple[str, float]:
+        """The object body with a geom centre nearest ``point`` (base frame, metres), and that
+        distance; ("", inf) in a scene without objects."""
+        best, distance = "", float("inf")
+        objects = {self.model.body(name).id: name for name in self.object_bodies()}
+        for geom in range(self.model.ngeom):
+            body = int(self.model.geom_bodyid[geom])
+            if body in objects:
+                d = float(np.linalg.norm(self.data.geom_xpos[geom] - np.asarray(point)))
+                if d < distance:
+                    best, distance = objects[body], d
+        return best, distance
+
     def body_pose(self, name: str) -> np.ndarray:
         """4×4 pose of a body in the base frame."""
         body = self.model.body(name).id
@@ -249,7 +271,9 @@ class Simulation:
         except UnreachablePoseError as error:
             position_error, orientation_error = pose_error(self.tool_pose(), target)
             self._set_gripper(action.gripper_open)
-            return ExecutionResult(False, position_error, orientation_error, False, str(error))
+            return ExecutionResult(
+                False, position_error, orientation_error, False, str(error), unreachable=True
+            )
         trajectory = plan_joint_trajectory(
             start, goal, self._limits, control_rate_hz=self.config.control_rate_hz
         )

@@ -47,6 +47,10 @@ class Task(ABC):
     variation_count: ClassVar[int]  # number of distinct variations
     description: ClassVar[str]  # one line for `rvaf tasks`
     success_rule: ClassVar[str]  # how success is judged, for the README table
+    # How far (metres) a predicted keyframe may be from the expert's and still count as the
+    # same step in failure analysis (rvaf_sim.failure_analysis); tasks with small handles or
+    # tight fits set less.
+    keyframe_tolerance: ClassVar[float] = 0.03
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         if not 0 <= variation < self.variation_count:

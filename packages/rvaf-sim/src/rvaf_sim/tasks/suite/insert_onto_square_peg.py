@@ -69,6 +69,7 @@ class InsertOntoSquarePeg(Task):
     variation_count = len(PEG_COLOURS)
     description = "Put the square ring onto the peg of the named colour; three pegs on a board."
     success_rule = "ring centre inside the named peg's cross-section, below its top; not held"
+    keyframe_tolerance = 0.015  # the ring must go over the peg
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         super().__init__(variation, rng)

@@ -58,6 +58,7 @@ class OpenDrawer(Task):
     variation_count = len(DRAWERS)
     description = "Open the named drawer (top, middle or bottom) of a three-drawer cabinet."
     success_rule = f"the named drawer's slide joint opened more than {OPEN_THRESHOLD} m"
+    keyframe_tolerance = 0.02  # the handle must be within the fingers
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         super().__init__(variation, rng)

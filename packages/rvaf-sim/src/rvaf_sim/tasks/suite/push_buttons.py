@@ -59,6 +59,7 @@ class PushButtons(Task):
         f"the named buttons pressed (cap down > {PRESS_DEPTH * 1000:.0f} mm) in order, "
         "no other button pressed before them"
     )
+    keyframe_tolerance = 0.02  # a button is a few centimetres across
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         super().__init__(variation, rng)

@@ -1,0 +1,149 @@
+"""Failure classes decided by the simulator: each is produced by a policy built to make exactly
+that mistake on a real episode, and the expert's own plan is classed as no failure."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from rvaf_core.geometry import matrix_to_quat, pose_to_transform
+from rvaf_core.types import KeyframeAction, Observation
+from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport, run_policy_episode
+from rvaf_sim.failure_analysis import FAILURE_CLASSES, HALF_TURN_ABOUT_TOOL_Z, rotation_distance
+from rvaf_sim.simulation import Simulation
+
+SEED = 1_500_000  # the first test-split episode; its layouts are printed in the module notes
+Edit = Callable[[int, KeyframeAction, Simulation], KeyframeAction]
+
+
+class EditedExpertPolicy:
+    """NOT a learned policy: the task's scripted plan with one deliberate mistake per step
+    (``edit``), to check that the analysis names that mistake."""
+
+    def __init__(self, task: str, seed: int, edit: Edit | None = None) -> None:
+        self._sim = Simulation(task, seed)  # a twin of the evaluated scene, to read the plan
+        self._plan = list(self._sim.task.expert(self._sim))
+        self._edit = edit
+
+    def reset(self) -> None:
+        self._next = 0
+
+    def predict(self, observation: Observation, instruction: str) -> KeyframeAction:
+        index = min(self._next, len(self._plan) - 1)
+        self._next += 1
+        action = self._plan[index]
+        return self._edit(index, action, self._sim) if self._edit else action
+
+
+def _run(task: str, edit: Edit | None = None, max_steps: int = 10) -> EpisodeResult:
+    policy = EditedExpertPolicy(task, SEED, edit)
+    return run_policy_episode(policy, task, SEED, max_steps=max_steps)
+
+
+def _rotated(action: KeyframeAction, axis: int, degrees: float) -> KeyframeAction:
+    T = pose_to_transform(action.position, action.quaternion)
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    R = np.eye(3)
+    i, j = [k for k in range(3) if k != axis]
+    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return dataclasses.replace(action, quaternion=matrix_to_quat(T[:3, :3] @ R))
+
+
+def test_the_experts_plan_is_no_failure_and_every_step_is_recorded() -> None:
+    result = _run("pick_and_lift")
+    assert result.success, result.reason
+    assert result.failure == ""
+    assert len(result.keyframes) == result.steps == 3
+    for step in result.keyframes:
+        assert step.position_error == pytest.approx(0.0, abs=1e-9)
+        assert step.rotation_error == pytest.approx(0.0, abs=1e-6)
+        assert step.gripper_matches
+        assert step.collision_flag_matches
+    assert result.keyframes[0].expert_object == "block"
+
+
+def test_aiming_at_a_distractor_is_the_wrong_object() -> None:
+    def at_distractor(index: int, action: KeyframeAction, sim: Simulation) -> KeyframeAction:
+        return dataclasses.replace(action, position=sim.body_pose("distractor_2")[:3, 3])
+
+    result = _run("reach_target", at_distractor)
+    assert not result.success
+    assert result.failure == "wrong_object"
+    assert result.keyframes[0].nearest_object == "distractor_2"
+    assert result.keyframes[0].expert_object == "target"
+
+
+def test_missing_the_right_object_by_more_than_the_tolerance_is_off_target() -> None:
+    def too_high(index: int, action: KeyframeAction, sim: Simulation) -> KeyframeAction:
+        return dataclasses.replace(action, position=np.add(action.position, (0.0, 0.0, 0.06)))
+
+    result = _run("reach_target", too_high)
+    assert not result.success
+    assert result.failure == "off_target"
+    assert result.keyframes[0].nearest_object == "target"
+
+
+def test_the_right_place_with_another_grasp_is_a_rotation_failure() -> None:
+    def tilted(index: int, action: KeyframeAction, sim: Simulation) -> KeyframeAction:
+        return _rotated(action, axis=1, degrees=90.0)  # fingers across the block's top face
+
+    result = _run("pick_and_lift", tilted)
+    assert not result.success
+    assert result.failure == "rotation"
+
+
+def test_closing_the_gripper_too_early_is_a_gripper_failure() -> None:
+    def closed(index: int, action: KeyframeAction, sim: Simulation) -> KeyframeAction:
+        return dataclasses.replace(action, gripper_open=False)
+
+    result = _run("pick_and_lift", closed)
+    assert not result.success
+    assert result.failure == "gripper"
+
+
+def test_stopping_before_the_plan_ends_is_out_of_steps() -> None:
+    result = _run("pick_and_lift", max_steps=2)
+    assert not result.success
+    assert result.failure == "out_of_steps"
+    assert len(result.keyframes) == 2
+
+
+def test_a_raising_policy_is_a_policy_error() -> None:
+    class Raising:
+        def reset(self) -> None:
+            pass
+
+        def predict(self, observation: Observation, instruction: str) -> KeyframeAction:
+            raise RuntimeError("boom")
+
+    result = run_policy_episode(Raising(), "reach_target", SEED)
+    assert result.failure == "policy_error"
+    assert result.keyframes == ()
+
+
+def test_a_half_turn_about_the_tool_axis_is_the_same_grasp() -> None:
+    q = matrix_to_quat(np.eye(3))
+    assert rotation_distance(q, matrix_to_quat(HALF_TURN_ABOUT_TOOL_Z)) == pytest.approx(0.0)
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    assert rotation_distance(q, matrix_to_quat(quarter)) == pytest.approx(np.pi / 2)
+
+
+def test_the_report_counts_failures_by_class_and_task() -> None:
+    config = EvalConfig(tasks=("a", "b"), episodes=2, runs=1)
+    episodes = [
+        EpisodeResult("a", 1, "", False, 1, failure="wrong_object"),
+        EpisodeResult("a", 2, "", True, 1),
+        EpisodeResult("b", 1, "", False, 1, failure="wrong_object"),
+        EpisodeResult("b", 2, "", False, 1, failure="contact"),
+    ]
+    report = EvalReport(config, episodes)
+    table = report.failures()
+    assert set(table["a"]) == set(FAILURE_CLASSES)
+    assert table["a"]["wrong_object"] == 1
+    assert table["all"] == {**dict.fromkeys(FAILURE_CLASSES, 0), "wrong_object": 2, "contact": 1}
+    markdown = report.failures_markdown()
+    assert "| task | wrong_object | contact |" in markdown
+    assert "| **all** | 2 | 1 |" in markdown
