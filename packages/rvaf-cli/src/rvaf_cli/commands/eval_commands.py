@@ -12,6 +12,14 @@ from rvaf_cli.commands.sim_commands import split_names
 from rvaf_cli.errors import fail
 from rvaf_core.seeds import EvalSplit, check_eval_split
 
+SplitOption = Annotated[
+    str,
+    typer.Option(
+        "--split",
+        help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
+    ),
+]
+
 
 def evaluation_split(name: str) -> EvalSplit:
     """``--split``'s value, or a one-line refusal naming the evaluation splits."""
@@ -28,13 +36,7 @@ def eval_command(
     episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 25,
     runs: Annotated[int, typer.Option("--runs", min=1)] = 4,
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 25,
-    split: Annotated[
-        str,
-        typer.Option(
-            "--split",
-            help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
-        ),
-    ] = "test",
+    split: SplitOption = "test",
     video: Annotated[bool, typer.Option("--video", help="An mp4 per episode.")] = False,
     device: Annotated[str, typer.Option("--device")] = "cpu",
     encoder_weights: Annotated[
@@ -106,13 +108,7 @@ def quickstart_command(
     preset: Annotated[str, typer.Option("--preset")] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
-    split: Annotated[
-        str,
-        typer.Option(
-            "--split",
-            help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
-        ),
-    ] = "test",
+    split: SplitOption = "test",
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
     workers: Annotated[int, typer.Option("--workers", min=1)] = 2,
     video: Annotated[bool, typer.Option("--video/--no-video")] = True,
@@ -155,13 +151,7 @@ def ablate_command(
     preset: Annotated[str, typer.Option("--preset")] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
-    split: Annotated[
-        str,
-        typer.Option(
-            "--split",
-            help="Evaluation episodes: 'test' (reported figures) or 'val' (choosing recipes).",
-        ),
-    ] = "test",
+    split: SplitOption = "test",
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
     attention_episodes: Annotated[int, typer.Option("--attention-episodes", min=1)] = 3,
 ) -> None:
