@@ -9,13 +9,13 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from rvaf_core.geometry import matrix_to_quat, pose_to_transform
+from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, pose_to_transform
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport, run_policy_episode
 from rvaf_sim.failure_analysis import FAILURE_CLASSES, HALF_TURN_ABOUT_TOOL_Z, rotation_distance
 from rvaf_sim.simulation import Simulation
 
-SEED = 1_500_000  # the first test-split episode; its layouts are printed in the module notes
+SEED = 1_500_000  # the first test-split episode (reach_target and pick_and_lift have distractors)
 Edit = Callable[[int, KeyframeAction, Simulation], KeyframeAction]
 
 
@@ -45,10 +45,9 @@ def _run(task: str, edit: Edit | None = None, max_steps: int = 10) -> EpisodeRes
 
 def _rotated(action: KeyframeAction, axis: int, degrees: float) -> KeyframeAction:
     T = pose_to_transform(action.position, action.quaternion)
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    R = np.eye(3)
-    i, j = [k for k in range(3) if k != axis]
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    angles = np.zeros(3)
+    angles[axis] = np.radians(degrees)
+    R = euler_xyz_to_matrix(angles)  # about one tool axis (applied in the tool's frame)
     return dataclasses.replace(action, quaternion=matrix_to_quat(T[:3, :3] @ R))
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from rvaf_core.geometry import pose_to_transform
 from rvaf_core.types import KeyframeAction
+from rvaf_robot.kinematics import pose_error
 from rvaf_sim.simulation import ExecutionResult, Simulation
 
 FAILURE_CLASSES = (
@@ -77,13 +78,11 @@ class KeyframeStep:
 def rotation_distance(q_predicted: np.ndarray, q_expert: np.ndarray) -> float:
     """The angle between two tool orientations, a half turn about the tool's z axis being
     the same grasp."""
-    R_p = pose_to_transform(np.zeros(3), q_predicted)[:3, :3]
-    R_e = pose_to_transform(np.zeros(3), q_expert)[:3, :3]
-
-    def angle(R: np.ndarray) -> float:
-        return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
-
-    return min(angle(R_e.T @ R_p), angle((R_e @ HALF_TURN_ABOUT_TOOL_Z).T @ R_p))
+    predicted = pose_to_transform(np.zeros(3), q_predicted)
+    expert = pose_to_transform(np.zeros(3), q_expert)
+    flipped = expert.copy()
+    flipped[:3, :3] = expert[:3, :3] @ HALF_TURN_ABOUT_TOOL_Z
+    return min(pose_error(predicted, expert)[1], pose_error(predicted, flipped)[1])
 
 
 class EpisodeRecorder:

@@ -179,15 +179,15 @@ class Simulation:
     def nearest_object(self, point: np.ndarray) -> tuple[str, float]:
         """The object body with a geom centre nearest ``point`` (base frame, metres), and that
         distance; ("", inf) in a scene without objects."""
-        best, distance = "", float("inf")
-        objects = {self.model.body(name).id: name for name in self.object_bodies()}
-        for geom in range(self.model.ngeom):
-            body = int(self.model.geom_bodyid[geom])
-            if body in objects:
-                d = float(np.linalg.norm(self.data.geom_xpos[geom] - np.asarray(point)))
-                if d < distance:
-                    best, distance = objects[body], d
-        return best, distance
+        objects = [self.model.body(name).id for name in self.object_bodies()]
+        geoms = np.flatnonzero(np.isin(self.model.geom_bodyid, objects))
+        if geoms.size == 0:
+            return "", float("inf")
+        distances = np.linalg.norm(self.data.geom_xpos[geoms] - np.asarray(point), axis=1)
+        nearest = int(np.argmin(distances))
+        return self.model.body(int(self.model.geom_bodyid[geoms[nearest]])).name, float(
+            distances[nearest]
+        )
 
     def body_pose(self, name: str) -> np.ndarray:
         """4×4 pose of a body in the base frame."""
