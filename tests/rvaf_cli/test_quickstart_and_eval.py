@@ -168,6 +168,7 @@ def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
     assert (out / "ablation.png").stat().st_size > 1000
     assert list((out / "amp" / "seed0" / "attention").glob("*.png"))
     assert "| amp_no_cmrr |" in result.stdout
+    assert "| pick_and_lift | " in result.stdout  # the per-task table
     assert "train:" in result.stderr  # the progress bar of each training
 
     # Run again: every finished run is reused from its result.json, not trained again.
@@ -185,3 +186,29 @@ def test_ablation_runs_every_row_and_writes_its_table(tmp_path: Path) -> None:
     refused = rvaf(*other, timeout=900)
     assert refused.returncode != 0
     assert "other settings" in refused.stderr
+
+
+def test_ablation_refuses_an_unknown_row_before_collecting(tmp_path: Path) -> None:
+    out = tmp_path / "ablation"
+    result = rvaf("ablate", "--out", str(out), "--variants", "amp,flash", timeout=120)
+    assert result.returncode == 2
+    assert "variants must be distinct names from amp, amp_no_cmrr, standard" in result.stderr
+    assert "flash" in result.stderr
+    assert not out.exists()  # nothing collected or trained
+
+
+def test_the_per_task_table_is_mean_and_spread_over_seeds() -> None:
+    from rvaf_cli.workflows.ablation import per_task_markdown
+
+    def seed(a: float, b: float) -> dict:
+        return {"per_task": {"reach": a, "drawer": b}, "success": (a + b) / 2}
+
+    rows = [
+        {"variant": "amp", "seeds": [seed(1.0, 0.5), seed(0.8, 0.7)]},
+        {"variant": "standard", "seeds": [seed(0.6, 0.2), seed(0.6, 0.4)]},
+    ]
+    lines = per_task_markdown(("reach", "drawer"), rows)
+    assert lines[0] == "| task | amp | standard |"
+    assert lines[2] == "| reach | 90.0 ± 10.0 | 60.0 ± 0.0 |"
+    assert lines[3] == "| drawer | 60.0 ± 10.0 | 30.0 ± 10.0 |"
+    assert lines[4] == "| **average** | 75.0 ± 0.0 | 45.0 ± 5.0 |"

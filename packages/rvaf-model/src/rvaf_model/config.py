@@ -88,6 +88,10 @@ class RVAFConfig:
     inter_depth: int = 4  # inter-view blocks L (paper: 4)
     attention: AttentionVariant = "amp"  # Table II rows 1–3
     intra_then_inter: bool = True  # text joins each view's stage (RVAF); False: RVT-2 order
+    # The instruction's mean embedding scales and shifts every patch token before the first
+    # block (FiLM, zero-initialised: the identity at step 0), so that colour words reach the
+    # patch features directly and not only through attention to the text tokens.
+    language_film: bool = False
     coarse_to_fine: bool = True  # second stage re-rendered around the first stage's point
     zoom: float = 4.0  # stage-2 zoom scale (paper: 4 is best of 2–5)
     ff_multiplier: int = 4  # feed-forward hidden width / d (RVT-2: 4, after a GEGLU of 2·4d)
@@ -371,3 +375,25 @@ def preset(name: str) -> RVAFConfig:
         return PRESETS[name]()
     except KeyError:
         raise ValueError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}") from None
+
+
+def with_overrides(config: RVAFConfig, assignments: typing.Sequence[str]) -> RVAFConfig:
+    """``config`` with ``FIELD=VALUE`` assignments applied (``rvaf train --set``), each value
+    read as JSON (``true``, ``3.5``, ``[1, 2]``; anything else is a string) and checked as
+    ``from_json`` checks a saved config, so a typo in a name or a type is a ``ValueError``."""
+    import json
+
+    data = config.to_json()
+    for assignment in assignments:
+        name, equals, text = assignment.partition("=")
+        name = name.strip()
+        if not equals or not name:
+            raise ValueError(f"an override is FIELD=VALUE, got {assignment!r}")
+        if name == "sam2" or name not in data:
+            known = ", ".join(sorted(set(data) - {"sam2", "extra"}))
+            raise ValueError(f"--set {name}: not a field that can be set; fields: {known}")
+        try:
+            data[name] = json.loads(text)
+        except json.JSONDecodeError:
+            data[name] = text
+    return RVAFConfig.from_json(data)

@@ -8,9 +8,12 @@ from typing import Annotated
 
 import typer
 
-from rvaf_cli.commands.sim_commands import split_names
+from rvaf_cli.commands.sim_commands import chosen_tasks, split_names
 from rvaf_cli.errors import fail
+from rvaf_cli.workflows.quickstart import DEFAULT_DEMOS
 from rvaf_core.seeds import EvalSplit, check_eval_split
+
+TASKS_HELP = "Task names (repeat or comma-separate), or 'all'."
 
 SplitOption = Annotated[
     str,
@@ -61,10 +64,9 @@ def eval_command(
     )
     from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.evaluation import EvalConfig, evaluate
-    from rvaf_sim.tasks.registry import UnknownTaskError, get_task, task_names
+    from rvaf_sim.tasks.registry import UnknownTaskError, get_task
 
-    names = split_names(tasks)
-    names = task_names() if names == ["all"] else names
+    names = list(chosen_tasks(tasks, ()))
     try:
         for name in names:
             get_task(name)
@@ -103,8 +105,10 @@ def eval_command(
 
 def quickstart_command(
     out: Annotated[Path, typer.Option("--out", "-o")] = Path("runs/quickstart"),
-    tasks: Annotated[list[str] | None, typer.Option("--tasks", "-t")] = None,
-    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Demos per task.")] = 40,
+    tasks: Annotated[list[str] | None, typer.Option("--tasks", "-t", help=TASKS_HELP)] = None,
+    episodes: Annotated[
+        int, typer.Option("--episodes", min=1, help="Demos per task.")
+    ] = DEFAULT_DEMOS,
     preset: Annotated[str, typer.Option("--preset")] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
@@ -118,7 +122,7 @@ def quickstart_command(
 
     config = QuickstartConfig(
         out=out,
-        tasks=tuple(split_names(tasks)) or DEFAULT_TASKS,
+        tasks=chosen_tasks(tasks, DEFAULT_TASKS),
         episodes=episodes,
         preset=preset,
         steps=steps,
@@ -145,9 +149,15 @@ def quickstart_command(
 
 def ablate_command(
     out: Annotated[Path, typer.Option("--out", "-o")] = Path("runs/ablation"),
-    tasks: Annotated[list[str] | None, typer.Option("--tasks", "-t")] = None,
-    episodes: Annotated[int, typer.Option("--episodes", min=1)] = 40,
+    tasks: Annotated[list[str] | None, typer.Option("--tasks", "-t", help=TASKS_HELP)] = None,
+    episodes: Annotated[
+        int, typer.Option("--episodes", min=1, help="Demos per task.")
+    ] = DEFAULT_DEMOS,
     seeds: Annotated[int, typer.Option("--seeds", min=1, help="Training seeds per row.")] = 3,
+    variants: Annotated[
+        list[str] | None,
+        typer.Option("--variants", help="Rows to run: amp, amp_no_cmrr, standard (default all)."),
+    ] = None,
     preset: Annotated[str, typer.Option("--preset")] = "quickstart",
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
@@ -155,10 +165,12 @@ def ablate_command(
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
     attention_episodes: Annotated[int, typer.Option("--attention-episodes", min=1)] = 3,
 ) -> None:
-    """Table II rows 1–3 (amp, amp_no_cmrr, standard) at the same budget; writes
+    """Table II rows 1–3 (amp, amp_no_cmrr, standard) at the same budget, with a per-task
+    table in Table I's layout (--tasks all --variants amp,standard: the whole suite); writes
     ablation.md/.json/.png under --out. Run it again to finish an interrupted ablation:
     finished runs are reused and an interrupted training resumes."""
     from rvaf_cli.workflows.ablation import (
+        VARIANTS,
         AblationConfig,
         AblationSettingsError,
         ablation_markdown,
@@ -166,19 +178,20 @@ def ablate_command(
     )
     from rvaf_cli.workflows.quickstart import DEFAULT_TASKS
 
-    config = AblationConfig(
-        out=out,
-        tasks=tuple(split_names(tasks)) or DEFAULT_TASKS,
-        episodes=episodes,
-        seeds=tuple(range(seeds)),
-        preset=preset,
-        steps=steps,
-        eval_episodes=eval_episodes,
-        eval_split=evaluation_split(split),
-        max_steps=max_steps,
-        attention_episodes=attention_episodes,
-    )
     try:
+        config = AblationConfig(
+            out=out,
+            tasks=chosen_tasks(tasks, DEFAULT_TASKS),
+            episodes=episodes,
+            variants=tuple(split_names(variants)) or VARIANTS,
+            seeds=tuple(range(seeds)),
+            preset=preset,
+            steps=steps,
+            eval_episodes=eval_episodes,
+            eval_split=evaluation_split(split),
+            max_steps=max_steps,
+            attention_episodes=attention_episodes,
+        )
         rows = run_ablation(config)
     except AblationSettingsError as error:
         typer.echo(f"error: {error}", err=True)

@@ -43,6 +43,14 @@ def train_command(
             "the local cache); remembered by the checkpoint. Never downloaded.",
         ),
     ] = None,
+    overrides: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="FIELD=VALUE to change one field of the preset's config, e.g. "
+            "--set language_film=true --set zoom=3 (repeatable; values are JSON).",
+        ),
+    ] = None,
 ) -> None:
     """Train RVAF (one process, or many under torchrun) and write checkpoint/ and curves."""
     import dataclasses
@@ -51,6 +59,7 @@ def train_command(
     from rvaf_core.dataset import DatasetError
     from rvaf_model.checkpoint.files import CheckpointError
     from rvaf_model.config import preset as make_preset
+    from rvaf_model.config import with_overrides
     from rvaf_model.encoders.sam2_weights import Sam2WeightsError
     from rvaf_model.training.loop import (
         TrainingError,
@@ -68,6 +77,7 @@ def train_command(
         config = make_preset(preset)
         if attention is not None:
             config = dataclasses.replace(config, attention=attention)
+        config = with_overrides(config, overrides or [])
         if encoder_weights is not None:
             if config.sam2 is None:
                 raise ValueError(f"--encoder-weights is for the RVAF++ presets, not {preset!r}")

@@ -17,6 +17,17 @@ def split_names(values: list[str] | None) -> list[str]:
     return names
 
 
+def chosen_tasks(values: list[str] | None, default: tuple[str, ...]) -> tuple[str, ...]:
+    """Task names from ``--tasks`` (repeated or comma-separated), ``all`` for every registered
+    task, ``default`` when none is given."""
+    names = split_names(values)
+    if names == ["all"]:
+        from rvaf_sim.tasks.registry import task_names
+
+        return tuple(task_names())
+    return tuple(names) or default
+
+
 def tasks_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:

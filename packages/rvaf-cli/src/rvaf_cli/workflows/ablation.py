@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rvaf_cli.workflows.quickstart import DEFAULT_TASKS, collect_demonstrations
+from rvaf_cli.workflows.quickstart import DEFAULT_DEMOS, DEFAULT_TASKS, collect_demonstrations
 from rvaf_core.atomic_files import write_bytes_atomic, write_json_atomic
 from rvaf_core.seeds import EvalSplit, check_eval_split
 
@@ -23,12 +23,17 @@ RESULT_FILE = "result.json"
 TRAIN_TIME_FILE = "train_time.json"
 
 
+class AblationSettingsError(RuntimeError):
+    """The ablation's settings are invalid, or a run directory holds the result of an ablation
+    with other settings."""
+
+
 @dataclass(frozen=True)
 class AblationConfig:
     out: Path = Path("runs/ablation")
     tasks: tuple[str, ...] = DEFAULT_TASKS
-    episodes: int = 40  # demonstrations per task, shared by every row
-    variants: tuple[str, ...] = VARIANTS
+    episodes: int = DEFAULT_DEMOS  # demonstrations per task, shared by every row
+    variants: tuple[str, ...] = VARIANTS  # rows, any of VARIANTS in any order
     seeds: tuple[int, ...] = (0, 1, 2)  # training seeds per row
     preset: str = "quickstart"
     steps: int | None = None
@@ -41,6 +46,12 @@ class AblationConfig:
 
     def __post_init__(self) -> None:
         check_eval_split(self.eval_split)  # before any collecting or training, not after
+        unknown = [name for name in self.variants if name not in VARIANTS]
+        if unknown or not self.variants or len(set(self.variants)) != len(self.variants):
+            raise AblationSettingsError(
+                f"variants must be distinct names from {', '.join(VARIANTS)}; got "
+                f"{', '.join(self.variants) or 'none'}"
+            )
 
 
 def run_ablation(config: AblationConfig) -> list[dict]:
@@ -73,10 +84,6 @@ def run_settings(config: AblationConfig, variant: str, seed: int) -> dict:
         "max_steps": config.max_steps,
         "attention_episodes": config.attention_episodes,
     }
-
-
-class AblationSettingsError(RuntimeError):
-    """A run directory holds the result of an ablation with other settings."""
 
 
 def _run_once(config: AblationConfig, data: Path, variant: str, seed: int) -> dict:
@@ -176,7 +183,28 @@ def ablation_markdown(config: AblationConfig, rows: list[dict]) -> str:
             f"{row['success_std'] * 100:.1f} | {row['trr']:.3f} | {row['tir']:.3f} | "
             f"{row['ratio']:.3f} | {row['train_seconds']:.0f} |"
         )
+    lines += ["", *per_task_markdown(config.tasks, rows)]
     return "\n".join(lines) + "\n"
+
+
+def per_task_markdown(tasks: tuple[str, ...], rows: list[dict]) -> list[str]:
+    """The paper's Table I layout: one row per task, one column per variant, success % as mean
+    ± std over the training seeds, and the average over tasks last."""
+    variants = [row["variant"] for row in rows]
+    lines = [
+        "| task | " + " | ".join(variants) + " |",
+        "|---|" + "---:|" * len(variants),
+    ]
+
+    def cell(values: list[float]) -> str:
+        return f"{np.mean(values) * 100:.1f} ± {np.std(values) * 100:.1f}"
+
+    for task in tasks:
+        cells = [cell([seed["per_task"][task] for seed in row["seeds"]]) for row in rows]
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    averages = [cell([seed["success"] for seed in row["seeds"]]) for row in rows]
+    lines.append("| **average** | " + " | ".join(averages) + " |")
+    return lines
 
 
 def write_ablation(config: AblationConfig, rows: list[dict]) -> None:

@@ -13,13 +13,16 @@ from pathlib import Path
 from rvaf_core.seeds import EvalSplit, check_eval_split
 
 DEFAULT_TASKS = ("reach_target", "pick_and_lift", "open_drawer")
+# Demonstrations per task: 100 as in RVT-2's and the paper's RLBench training; on the validation
+# split 100 beat 40 in every training seed (docs/results.md, "More demonstrations per task").
+DEFAULT_DEMOS = 100
 
 
 @dataclass(frozen=True)
 class QuickstartConfig:
     out: Path = Path("runs/quickstart")
     tasks: tuple[str, ...] = DEFAULT_TASKS
-    episodes: int = 40  # demonstrations per task
+    episodes: int = DEFAULT_DEMOS  # demonstrations per task
     preset: str = "quickstart"
     steps: int | None = None  # training steps (the preset's when None)
     eval_episodes: int = 10  # unseen episodes per task
