@@ -26,7 +26,6 @@ ABLATIONS = {
     "amp_no_cmrr": {"attention": "amp_no_cmrr"},
     "standard": {"attention": "standard"},
     "no_intra_inter": {"intra_then_inter": False},
-    "language_film": {"language_film": True},
     "no_coarse_to_fine": {"coarse_to_fine": False},
     "zoom_2": {"zoom": 2.0},
     "two_views": {"views": ("top", "front")},
@@ -58,39 +57,14 @@ def test_every_ablation_runs_forward_backward_and_predict(name: str, random_batc
     assert prediction.heatmaps[0].shape == (2, v, s, s)
 
 
-def test_language_film_starts_as_the_identity_and_then_uses_the_instruction(
-    random_batch,
-) -> None:
-    """Zero-initialised FiLM: at step 0 the model computes what the model without it computes
-    (same other weights); once its weights move, a different instruction changes the output."""
-    plain_config = tiny()
-    film_config = dataclasses.replace(plain_config, language_film=True)
-    torch.manual_seed(0)
-    plain = RVAFModel(plain_config, TEXT_DIM).eval()
-    film = RVAFModel(film_config, TEXT_DIM).eval()
-    missing, unexpected = film.load_state_dict(plain.state_dict(), strict=False)
-    assert not unexpected
-    assert missing
-    assert all("language_film" in name for name in missing)
-    batch = random_batch(plain_config)
-    torch.testing.assert_close(
-        film.predict(batch).heatmaps[0], plain.predict(batch).heatmaps[0], rtol=0, atol=0
-    )
-    with torch.no_grad():
-        for stage in film.stages:
-            stage.language_film.weight.normal_(0.0, 0.5)
-    other = dataclasses.replace(batch, text=torch.randn_like(batch.text))
-    assert not torch.allclose(film.predict(batch).heatmaps[0], film.predict(other).heatmaps[0])
-
-
 def test_overrides_change_one_field_and_name_a_wrong_one() -> None:
     config = with_overrides(
-        quickstart(), ["language_film=true", "zoom=3", 'views=["top", "front"]']
+        quickstart(), ["coarse_to_fine=false", "zoom=3", 'views=["top", "front"]']
     )
-    assert config.language_film
+    assert not config.coarse_to_fine
     assert config.zoom == 3.0
     assert config.views == ("top", "front")
-    assert dataclasses.replace(config, language_film=False, zoom=4.0, views=quickstart().views) == (
+    assert dataclasses.replace(config, coarse_to_fine=True, zoom=4.0, views=quickstart().views) == (
         quickstart()
     )
     with pytest.raises(ValueError, match="zoom_scale: not a field"):

@@ -88,10 +88,6 @@ class RVAFConfig:
     inter_depth: int = 4  # inter-view blocks L (paper: 4)
     attention: AttentionVariant = "amp"  # Table II rows 1–3
     intra_then_inter: bool = True  # text joins each view's stage (RVAF); False: RVT-2 order
-    # The instruction's mean embedding scales and shifts every patch token before the first
-    # block (FiLM, zero-initialised: the identity at step 0), so that colour words reach the
-    # patch features directly and not only through attention to the text tokens.
-    language_film: bool = False
     coarse_to_fine: bool = True  # second stage re-rendered around the first stage's point
     zoom: float = 4.0  # stage-2 zoom scale (paper: 4 is best of 2–5)
     ff_multiplier: int = 4  # feed-forward hidden width / d (RVT-2: 4, after a GEGLU of 2·4d)

@@ -48,7 +48,7 @@ def train_command(
         typer.Option(
             "--set",
             help="FIELD=VALUE to change one field of the preset's config, e.g. "
-            "--set language_film=true --set zoom=3 (repeatable; values are JSON).",
+            "--set zoom=3 --set coarse_to_fine=false (repeatable; values are JSON).",
         ),
     ] = None,
 ) -> None:

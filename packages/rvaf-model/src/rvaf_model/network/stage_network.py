@@ -76,10 +76,6 @@ class StageNetwork(nn.Module):
         self.position = nn.Parameter(torch.randn(1, views, side * side, d) * 0.02)
         self.proprio = nn.Linear(PROPRIO_DIM, d)
         self.text_proj = nn.Linear(text_dim, d)
-        if config.language_film:
-            self.language_film = nn.Linear(text_dim, 2 * d)
-            nn.init.zeros_(self.language_film.weight)  # scale 1, shift 0 at the start
-            nn.init.zeros_(self.language_film.bias)
         # The paper's Linear map after concatenating text and view tokens (modality gap).
         self.fuse = nn.Linear(d, d)
         self.intra = BlockStack(
@@ -129,8 +125,6 @@ class StageNetwork(nn.Module):
         tokens = rearrange(x, "(b v) d h w -> b v (h w) d", b=b)
         if visual is not None:
             tokens = self.visual(tokens, visual.tokens)  # (b, v, n, d)
-        if self.config.language_film:
-            tokens = self._modulated(tokens, text, text_mask)
         tokens = tokens + self.position + self.proprio(proprio)[:, None, None, :]
         words = self.text_proj(text)  # (b, t, d)
         t = words.shape[1]
@@ -165,13 +159,3 @@ class StageNetwork(nn.Module):
             rearrange(heatmaps, "(b v) 1 H W -> b v H W", b=b),
             rearrange(features, "(b v) d h w -> b v d h w", b=b),
         )
-
-    def _modulated(
-        self, tokens: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor
-    ) -> torch.Tensor:
-        """FiLM by the instruction: tokens (b, v, n, d) · (1 + γ) + β, with γ, β (b, d) from
-        the masked mean of the text tokens (b, t, text_dim)."""
-        weights = text_mask.to(text.dtype)[..., None]  # (b, t, 1)
-        mean = (text * weights).sum(1) / weights.sum(1).clamp_min(1.0)  # (b, text_dim)
-        scale, shift = self.language_film(mean).chunk(2, dim=-1)  # (b, d) each
-        return tokens * (1 + scale[:, None, None, :]) + shift[:, None, None, :]
