@@ -283,7 +283,7 @@ def paper() -> RVAFConfig:
 
 
 def quickstart() -> RVAFConfig:
-    """Small enough to learn easy tasks on a 2-core CPU in about 17 minutes."""
+    """Small enough to learn the quickstart tasks on a 2-core CPU: 2500 steps in 11–15 minutes."""
     return RVAFConfig(
         image_size=64,
         patch_size=8,
