@@ -52,6 +52,16 @@ def test_train_refuses_an_unknown_device(collected_dataset: Path, workspace: Pat
     )
 
 
+@pytest.mark.parametrize(
+    ("assignment", "named"),
+    [("zoom_scale=3", "--set zoom_scale"), ("width=wide", "width"), ("zoom", "FIELD=VALUE")],
+)
+def test_train_refuses_a_bad_override(
+    collected_dataset: Path, workspace: Path, assignment: str, named: str
+) -> None:
+    assert_refused(_train(collected_dataset, workspace / "new", "--set", assignment), named)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
 def test_train_refuses_cuda_without_cuda(collected_dataset: Path, workspace: Path) -> None:
     assert_refused(

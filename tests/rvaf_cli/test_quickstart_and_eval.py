@@ -212,3 +212,17 @@ def test_the_per_task_table_is_mean_and_spread_over_seeds() -> None:
     assert lines[2] == "| reach | 90.0 ± 10.0 | 60.0 ± 0.0 |"
     assert lines[3] == "| drawer | 60.0 ± 10.0 | 30.0 ± 10.0 |"
     assert lines[4] == "| **average** | 75.0 ± 0.0 | 45.0 ± 5.0 |"
+
+
+def test_task_lists_take_all_commas_and_a_default() -> None:
+    from rvaf_cli.commands.sim_commands import chosen_tasks
+    from rvaf_sim.tasks.registry import task_names
+
+    assert chosen_tasks(["all"], ("reach_target",)) == tuple(task_names())
+    assert len(task_names()) == 8
+    assert chosen_tasks(None, ("reach_target",)) == ("reach_target",)
+    assert chosen_tasks(["open_drawer,turn_tap", "push_buttons"], ()) == (
+        "open_drawer",
+        "turn_tap",
+        "push_buttons",
+    )

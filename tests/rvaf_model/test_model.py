@@ -71,6 +71,8 @@ def test_overrides_change_one_field_and_name_a_wrong_one() -> None:
         with_overrides(quickstart(), ["zoom_scale=3"])
     with pytest.raises(ValueError, match="FIELD=VALUE"):
         with_overrides(quickstart(), ["zoom"])
+    with pytest.raises(ValueError, match="sam2: not a field"):
+        with_overrides(quickstart(), ['sam2={"lora_rank": 4}'])
     with pytest.raises(ValueError, match=r"RVAFConfig\.width must be"):
         with_overrides(quickstart(), ["width=wide"])
     with pytest.raises(ValueError, match="zoom must be in"):

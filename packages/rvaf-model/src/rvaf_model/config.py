@@ -12,6 +12,7 @@ nothing of RVAF++ is built and the config's JSON has no ``sam2`` key, exactly as
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from dataclasses import dataclass, field
@@ -377,16 +378,15 @@ def with_overrides(config: RVAFConfig, assignments: typing.Sequence[str]) -> RVA
     """``config`` with ``FIELD=VALUE`` assignments applied (``rvaf train --set``), each value
     read as JSON (``true``, ``3.5``, ``[1, 2]``; anything else is a string) and checked as
     ``from_json`` checks a saved config, so a typo in a name or a type is a ``ValueError``."""
-    import json
-
     data = config.to_json()
+    settable = set(data) - {"sam2"}  # RVAF++'s settings come with its presets
     for assignment in assignments:
         name, equals, text = assignment.partition("=")
         name = name.strip()
         if not equals or not name:
             raise ValueError(f"an override is FIELD=VALUE, got {assignment!r}")
-        if name == "sam2" or name not in data:
-            known = ", ".join(sorted(set(data) - {"sam2", "extra"}))
+        if name not in settable:
+            known = ", ".join(sorted(settable))
             raise ValueError(f"--set {name}: not a field that can be set; fields: {known}")
         try:
             data[name] = json.loads(text)

@@ -14,7 +14,8 @@ from rvaf_core.seeds import EvalSplit, check_eval_split
 
 DEFAULT_TASKS = ("reach_target", "pick_and_lift", "open_drawer")
 # Demonstrations per task: 100 as in RVT-2's and the paper's RLBench training; on the validation
-# split 100 beat 40 in every training seed (docs/results.md, "More demonstrations per task").
+# split 100 beat 40 in every training seed (docs/results.md, "Choosing the recipe on the
+# validation split").
 DEFAULT_DEMOS = 100
 
 
