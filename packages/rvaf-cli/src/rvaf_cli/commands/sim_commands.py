@@ -28,10 +28,26 @@ def chosen_tasks(values: list[str] | None, default: tuple[str, ...]) -> tuple[st
     return tuple(names) or default
 
 
+SUITES = ("rvaf", "metaworld")
+
+
 def tasks_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+    suite: Annotated[
+        str,
+        typer.Option(
+            "--suite", help="'rvaf' (this project's tasks) or 'metaworld' (its 50, by difficulty)."
+        ),
+    ] = "rvaf",
 ) -> None:
-    """List the registered simulation tasks."""
+    """List the tasks of a suite: the registered simulation tasks, or Meta-World's."""
+    if suite not in SUITES:
+        from rvaf_cli.errors import fail
+
+        fail(f"--suite must be one of {', '.join(SUITES)}, got {suite!r}")
+    if suite == "metaworld":
+        _list_metaworld_tasks(as_json)
+        return
     from rvaf_sim.tasks.registry import get_task, task_names
 
     rows = []
@@ -52,6 +68,30 @@ def tasks_command(
     typer.echo(f"{'task':<{width}}  variations  description")
     for r in rows:
         typer.echo(f"{r['name']:<{width}}  {r['variations']:>10}  {r['description']}")
+
+
+def _list_metaworld_tasks(as_json: bool) -> None:
+    from rvaf_sim.metaworld.suite import DIFFICULTIES, MT10, TASKS
+
+    rows = [
+        {
+            "name": task.name,
+            "difficulty": task.difficulty,
+            "mt10": task.name in MT10,
+            "instruction": task.instruction,
+        }
+        for group in DIFFICULTIES
+        for task in TASKS.values()
+        if task.difficulty == group
+    ]
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    width = max(len(r["name"]) for r in rows)
+    typer.echo(f"{'task':<{width}}  difficulty  MT10  instruction")
+    for r in rows:
+        mark = "yes" if r["mt10"] else ""
+        typer.echo(f"{r['name']:<{width}}  {r['difficulty']:<10}  {mark:<4}  {r['instruction']}")
 
 
 def collect_command(
