@@ -162,7 +162,15 @@ def ablate_command(
     steps: Annotated[int | None, typer.Option("--steps", min=1)] = None,
     eval_episodes: Annotated[int, typer.Option("--eval-episodes", min=1)] = 10,
     split: SplitOption = "test",
-    max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 10,
+    max_steps: Annotated[
+        int,
+        typer.Option(
+            "--max-steps",
+            min=1,
+            help="Keyframe steps per episode: at least the longest demonstration's keyframes "
+            "(10 covers the quickstart tasks; the whole suite needs 25, stack_blocks up to 24).",
+        ),
+    ] = 10,
     attention_episodes: Annotated[int, typer.Option("--attention-episodes", min=1)] = 3,
 ) -> None:
     """Table II rows 1–3 (amp, amp_no_cmrr, standard) at the same budget, with a per-task

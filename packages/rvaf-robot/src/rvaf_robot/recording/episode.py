@@ -20,6 +20,7 @@ The collision flag of a taught demonstration is unknown; it is stored as ``ignor
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,17 +60,36 @@ def _tool_poses(kinematics: ArmKinematics, joints: np.ndarray) -> tuple[np.ndarr
     )
 
 
+# Tool poses at arm samples: sample indices (N,) → positions (N, 3) and quaternions (N, 4).
+ToolPosesAt = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
 def build_episode(
     recording: Recording,
-    kinematics: ArmKinematics,
+    kinematics: ArmKinematics | None,
     *,
     max_state_gap: float = 0.02,
     max_frame_gap: float = 0.1,
     record_rate_hz: float = 20.0,
     keyframe_config: KeyframeConfig | None = None,
     time_origin: float | None = None,
+    full_opening: float = FULL_OPENING,
+    tool_poses_at: ToolPosesAt | None = None,
 ) -> RecordedEpisode:
-    """``time_origin``: subtracted from the stored timestamps (the sim stores its clock from 0)."""
+    """``time_origin``: subtracted from the stored timestamps (the sim stores its clock from 0).
+
+    The tool pose of an arm sample is forward kinematics of its joints (``kinematics``), or,
+    for another robot whose recording carries it (a bag's tf), ``tool_poses_at``.
+    ``full_opening``: the gripper's full opening in metres; commanded openings of at least half
+    of it count as open."""
+    if tool_poses_at is None:
+        if kinematics is None:
+            raise ValueError("give the arm's kinematics or tool_poses_at")
+        arm_kinematics = kinematics
+
+        def tool_poses_at(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return _tool_poses(arm_kinematics, recording.joint_positions[samples])
+
     arm = nearest_samples(recording.camera_times, recording.arm_times, max_state_gap)
     grip = nearest_samples(recording.camera_times, recording.gripper_times, max_state_gap)
     keep = np.flatnonzero(arm.kept & grip.kept)
@@ -91,7 +111,7 @@ def build_episode(
         grid_grip.state_index[on_grid],
     )
     velocities = recording.joint_velocities[arm_at]
-    gripper_open = recording.gripper_target[grip_at] >= FULL_OPENING / 2
+    gripper_open = recording.gripper_target[grip_at] >= full_opening / 2
     # A demonstration starts where the arm starts: the still frames before the first motion
     # (the teacher getting ready) would otherwise end in a "stop" keyframe at the start pose.
     config = keyframe_config or KeyframeConfig()
@@ -100,7 +120,7 @@ def build_episode(
     start = max(int(np.argmax(acting)) - 1, 0) if acting.any() else 0
     grid, arm_at, grip_at = grid[start:], arm_at[start:], grip_at[start:]
     velocities, gripper_open = velocities[start:], gripper_open[start:]
-    positions, quaternions = _tool_poses(kinematics, recording.joint_positions[arm_at])
+    positions, quaternions = tool_poses_at(arm_at)
     found = extract_keyframes(velocities, gripper_open, config)
     runs = repeated_keyframe_runs(found, positions, quaternions, gripper_open)
 
@@ -115,8 +135,9 @@ def build_episode(
         )
     first = nearest_samples(grid[:1], frame_times, max_frame_gap).state_index[0]
     stored = [max(int(first), 0), *nearest.state_index.tolist()]
-    frame_joints = recording.joint_positions[arm.state_index[keep]]
-    frame_positions, frame_quaternions = _tool_poses(kinematics, frame_joints[stored])
+    frame_samples = arm.state_index[keep]
+    frame_joints = recording.joint_positions[frame_samples]
+    frame_positions, frame_quaternions = tool_poses_at(frame_samples[stored])
     origin = 0.0 if time_origin is None else time_origin
 
     frames = [

@@ -140,7 +140,7 @@ def chosen_metaworld_tasks(names: list[str]) -> tuple[str, ...]:
         elif name == "mt10":
             chosen += MT10
         elif name in DIFFICULTIES:
-            chosen += tasks_in(name)  # type: ignore[arg-type]
+            chosen += tasks_in(name)
         else:
             chosen.append(metaworld_task(name).name)
     return tuple(dict.fromkeys(chosen))  # first occurrence wins, order kept
