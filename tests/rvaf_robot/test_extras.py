@@ -41,7 +41,7 @@ def _import_without(hidden: str, module: str) -> subprocess.CompletedProcess[str
     ],
 )
 def test_a_missing_extra_is_named_with_its_install_command(extra: str, module: str) -> None:
-    distribution, hidden = EXTRAS[extra]
+    [(distribution, hidden)] = EXTRAS[extra]
     kind, name, message = _import_without(hidden, module).stdout.strip().split("|")
     assert (kind, name) == ("MissingExtraError", hidden)
     assert f"needs {distribution}" in message
@@ -56,10 +56,11 @@ def test_a_missing_extra_is_named_with_its_install_command(extra: str, module: s
         "rvaf_robot.arm.server",
         "rvaf_robot.deploy",
         "rvaf_robot.recording",
+        "rvaf_robot.rosbag_import",
     ],
 )
 def test_the_core_imports_without_any_extra(module: str) -> None:
-    for _, hidden in EXTRAS.values():
+    for _, hidden in [pair for pairs in EXTRAS.values() for pair in pairs]:
         assert _import_without(hidden, module).stdout.strip() == "imported", (module, hidden)
 
 
@@ -67,6 +68,8 @@ def test_the_extras_are_declared_as_the_code_names_them() -> None:
     meta = tomllib.loads((ROOT / "packages" / "rvaf-robot" / "pyproject.toml").read_text())
     declared = meta["project"]["optional-dependencies"]
     assert set(declared) == set(EXTRAS)
-    for extra, (distribution, _) in EXTRAS.items():
-        assert [spec.split(">")[0] for spec in declared[extra]] == [distribution]
-        assert not any(spec.startswith(distribution) for spec in meta["project"]["dependencies"])
+    for extra, pairs in EXTRAS.items():
+        distributions = [distribution for distribution, _ in pairs]
+        assert [spec.split(">")[0] for spec in declared[extra]] == distributions
+        for distribution in distributions:
+            assert not any(spec.startswith(distribution) for spec in meta["project"]["dependencies"])

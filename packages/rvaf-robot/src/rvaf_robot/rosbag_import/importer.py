@@ -30,6 +30,7 @@ from rvaf_core.cameras import CameraParams
 from rvaf_core.dataset_writer import DatasetWriter
 from rvaf_core.geometry import matrix_to_quat
 from rvaf_core.types import CameraFrame
+from rvaf_robot.extras import MissingExtraError
 from rvaf_robot.recording.alignment import nearest_samples
 from rvaf_robot.recording.bridge_recorder import Recording
 from rvaf_robot.recording.episode import RecordedEpisode, build_episode
@@ -52,10 +53,8 @@ def _read(bag: Path, mapping: BagMapping) -> tuple[dict[str, _Stream], Transform
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
-    except ImportError:
-        raise BagError(
-            "reading bags needs the 'rosbag' extra: pip install 'rvaf-robot[rosbag]'"
-        ) from None
+    except ImportError as error:
+        raise MissingExtraError("rosbag", "reading ROS bags", error) from None
     if not bag.exists():
         raise BagError(f"{bag}: no such bag")
     streams: dict[str, _Stream] = defaultdict(_Stream)
