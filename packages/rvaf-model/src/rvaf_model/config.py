@@ -1,6 +1,6 @@
 """Configuration of the RVAF policy: every ablation switch of the paper's Table II is a field.
 
-Presets are plain functions (``quickstart``, ``paper``, ``tiny`` and the RVAF++ ones
+Presets are plain functions (``quickstart``, ``suite``, ``paper``, ``tiny`` and the RVAF++ ones
 ``paper_plus``, ``quickstart_plus``, ``tiny_plus``); ``PRESETS`` maps names to them. A config
 is saved as JSON beside every checkpoint and validated when it is built.
 
@@ -303,6 +303,13 @@ def quickstart() -> RVAFConfig:
     )
 
 
+def suite() -> RVAFConfig:
+    """The whole 8-task suite (``--tasks all``): the quickstart network with room for the
+    suite's longest instruction (push_buttons' three-colour orders: up to 19 tokens) and the
+    6000 steps the suite was first measured at (docs/results.md)."""
+    return dataclasses.replace(quickstart(), text_tokens=24, steps=6000)
+
+
 def tiny() -> RVAFConfig:
     """For tests: seconds per step on a CPU."""
     return RVAFConfig(
@@ -360,6 +367,7 @@ def tiny_plus() -> RVAFConfig:
 PRESETS = {
     "paper": paper,
     "quickstart": quickstart,
+    "suite": suite,
     "tiny": tiny,
     "paper_plus": paper_plus,
     "quickstart_plus": quickstart_plus,

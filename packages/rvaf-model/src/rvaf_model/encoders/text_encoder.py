@@ -80,6 +80,11 @@ class TextEncoder(ABC):
     def device(self) -> torch.device:
         """Where the model runs and where `encode` returns its tensors."""
 
+    def token_counts(self, instructions: list[str]) -> list[int]:
+        """How many tokens each instruction has before padding or truncation (special tokens
+        included), to compare with ``max_tokens``. Without a tokenizer: 0 for each."""
+        return [0 for _ in instructions]
+
     def encode(self, instructions: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """Embed a batch of instructions: tokens (b, t, d) float32, mask (b, t) bool.
 
@@ -163,7 +168,7 @@ class _TransformersTextEncoder(TextEncoder):
             max_length=self.max_tokens,
             return_tensors="pt",
         )
-        for text, n in zip(instructions, self._untruncated_lengths(instructions), strict=True):
+        for text, n in zip(instructions, self.token_counts(instructions), strict=True):
             if n > self.max_tokens:
                 logger.warning(
                     "instruction truncated to %d of %d tokens: %r", self.max_tokens, n, text
@@ -177,7 +182,7 @@ class _TransformersTextEncoder(TextEncoder):
         tokens = hidden.float() * mask.unsqueeze(-1)  # (b, t, d), zero at padding
         return tokens, mask
 
-    def _untruncated_lengths(self, instructions: list[str]) -> list[int]:
+    def token_counts(self, instructions: list[str]) -> list[int]:
         return [len(ids) for ids in self._tokenizer(instructions)["input_ids"]]
 
 

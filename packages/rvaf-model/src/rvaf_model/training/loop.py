@@ -48,7 +48,7 @@ from rvaf_model.checkpoint.files import CONFIG_FILE, CheckpointError
 from rvaf_model.checkpoint.optimizer_state import load_optimizer
 from rvaf_model.checkpoint.training_state import TrainingState, load_training_state, restore_rng
 from rvaf_model.config import RVAFConfig
-from rvaf_model.encoders.text_encoder import make_text_encoder
+from rvaf_model.encoders.text_encoder import TextEncoder, make_text_encoder
 from rvaf_model.network.model import RVAFModel
 from rvaf_model.network.targets import quaternion_to_bins
 from rvaf_model.training.augmentation import augment
@@ -186,6 +186,24 @@ def _make_optimizer(model: torch.nn.Module, config: RVAFConfig, world: int):
     return Lamb(trainable, lr=_peak_lr(config, world), weight_decay=config.weight_decay)
 
 
+def check_instruction_lengths(instructions: list[str], text_encoder: TextEncoder) -> None:
+    """Refuse to train on an instruction longer than the model's text tokens: truncating it
+    would drop words the policy needs (the last colour of a three-button order, say)."""
+    distinct = sorted(set(instructions))
+    counts = text_encoder.token_counts(distinct)
+    too_long = [
+        (n, text) for n, text in zip(counts, distinct, strict=True) if n > text_encoder.max_tokens
+    ]
+    if too_long:
+        longest, example = max(too_long)
+        raise TrainingError(
+            f"{len(too_long)} of the dataset's {len(distinct)} instructions have more tokens "
+            f"than the config's text_tokens={text_encoder.max_tokens} (the longest, {longest}: "
+            f"{example!r}); train with a config that keeps them whole, e.g. --set "
+            f"text_tokens={-(-longest // 8) * 8}, or the `suite` preset"
+        )
+
+
 def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
     """Train (or resume) the run in ``options.out``.
 
@@ -238,6 +256,7 @@ def train(config: RVAFConfig, options: TrainOptions) -> TrainResult:
         progress=options.progress and rank == 0,
         include_failed=options.include_failed,
     )
+    check_instruction_lengths([s.instruction for s in samples], text_encoder)
     # Stored with the checkpoint: the policy then uses exactly these cameras at test time.
     cameras = list(Dataset(options.data).cameras)
     model.to(device)
