@@ -57,6 +57,7 @@ def test_a_missing_extra_is_named_with_its_install_command(extra: str, module: s
         "rvaf_robot.deploy",
         "rvaf_robot.recording",
         "rvaf_robot.rosbag_import",
+        "rvaf_robot.lerobot_format",
     ],
 )
 def test_the_core_imports_without_any_extra(module: str) -> None:
@@ -72,4 +73,6 @@ def test_the_extras_are_declared_as_the_code_names_them() -> None:
         distributions = [distribution for distribution, _ in pairs]
         assert [spec.split(">")[0] for spec in declared[extra]] == distributions
         for distribution in distributions:
-            assert not any(spec.startswith(distribution) for spec in meta["project"]["dependencies"])
+            assert not any(
+                spec.startswith(distribution) for spec in meta["project"]["dependencies"]
+            )

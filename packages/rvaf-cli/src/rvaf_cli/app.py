@@ -15,10 +15,12 @@ import typer
 from rvaf_cli import __version__
 from rvaf_cli.commands.calibrate_command import calibrate_command
 from rvaf_cli.commands.eval_commands import ablate_command, eval_command, quickstart_command
+from rvaf_cli.commands.export_commands import export_app
 from rvaf_cli.commands.import_commands import import_app
 from rvaf_cli.commands.model_commands import train_command
 from rvaf_cli.commands.robot_commands import deploy_command, serve_command, sim_robot_command
 from rvaf_cli.commands.sim_commands import collect_command, tasks_command
+from rvaf_cli.commands.view_command import view_command
 
 app = typer.Typer(
     name="rvaf",
@@ -53,7 +55,9 @@ app.command("sim-robot")(sim_robot_command)
 app.command("deploy")(deploy_command)
 app.command("serve")(serve_command)
 app.command("calibrate")(calibrate_command)
+app.command("view")(view_command)
 app.add_typer(import_app, name="import")
+app.add_typer(export_app, name="export")
 
 
 def main() -> None:

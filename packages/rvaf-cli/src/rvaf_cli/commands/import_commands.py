@@ -1,4 +1,5 @@
-"""``rvaf import``: other formats into this project's dataset (``rvaf import rosbag``)."""
+"""``rvaf import``: other formats into this project's dataset (``rvaf import rosbag``,
+``rvaf import lerobot``)."""
 
 from __future__ import annotations
 
@@ -46,3 +47,56 @@ def import_rosbag_command(
             bag, BagMapping.load(mapping), out, task=task, instruction=instruction
         )
     typer.echo(f"wrote {episode}")
+
+
+def _scene_bounds(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    from rvaf_cli.errors import fail
+
+    try:
+        bounds = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        bounds = ()
+    if len(bounds) != 6:
+        fail(f"--scene-bounds must be six comma-separated numbers (metres), got {text!r}")
+    return bounds
+
+
+@import_app.command("lerobot")
+def import_lerobot_command(
+    source: Annotated[Path, typer.Argument(help="A LeRobotDataset v3.0 directory.")],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="New (or empty) directory for the dataset.")
+    ],
+    task: Annotated[
+        str | None,
+        typer.Option(
+            "--task",
+            help="Task name for episodes that record none (an rvaf export records it; "
+            "default: the directory's name).",
+        ),
+    ] = None,
+    scene_bounds: Annotated[
+        str | None,
+        typer.Option(
+            "--scene-bounds",
+            help="x_min,y_min,z_min,x_max,y_max,z_max in metres (base frame), for a dataset "
+            "that does not record them.",
+        ),
+    ] = None,
+) -> None:
+    """A LeRobot dataset with depth, camera parameters, tool pose and gripper → a dataset."""
+    from rvaf_cli.errors import refused
+    from rvaf_core.dataset_format import DatasetError
+    from rvaf_robot.extras import MissingExtraError
+    from rvaf_robot.lerobot_format import LeRobotFormatError, import_lerobot
+
+    bounds = _scene_bounds(scene_bounds)
+    with refused(LeRobotFormatError, DatasetError, MissingExtraError):
+        summary = import_lerobot(source, out, task=task, scene_bounds=bounds)
+    typer.echo(
+        f"wrote {summary.out}: {summary.episodes} episodes, {summary.frames} stored frames, "
+        f"{summary.keyframes} keyframes (from {summary.keyframes_from}), cameras "
+        f"{', '.join(summary.cameras)}"
+    )
