@@ -1,7 +1,11 @@
 """``RVAFPolicy``: the trained model behind the project's ``Policy`` interface.
 
 ``predict(observation, instruction)`` fuses the cameras into a cloud, runs both stages and
-turns the prediction into a ``KeyframeAction`` in the robot base frame.
+turns the prediction into a ``KeyframeAction`` in the robot base frame. ``diagnostics()``
+(``rvaf_core.policy.DiagnosticPolicy``, asked by ``rvaf eval --save-predictions``) hands over
+what that step saw and predicted: each stage's heatmaps, virtual views and point.
+
+Axes: v views, S view size in pixels.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from rvaf_model.checkpoint.training_state import training_cameras
 from rvaf_model.config import RVAFConfig
 from rvaf_model.encoders.text_encoder import TextEncoder, make_text_encoder
 from rvaf_model.geometry.point_cloud import cube_to_base, pad_point_clouds
+from rvaf_model.geometry.renderer import RGB
 from rvaf_model.network.batch import Batch
 from rvaf_model.network.model import Prediction, RVAFModel
 from rvaf_model.network.targets import bins_to_quaternion
@@ -82,6 +87,7 @@ class RVAFPolicy:
         self.step = 0
         self._rng = np.random.default_rng(self._seed)
         self.last_prediction: Prediction | None = None
+        self._last_batch: Batch | None = None  # the latest predict's input, for diagnostics()
 
     def _select_cameras(self, observation: Observation) -> Observation:
         if self.cameras is None:
@@ -107,8 +113,9 @@ class RVAFPolicy:
         return Batch(cloud_points, cloud_colours, valid, text, text_mask, proprio).to(self.device)
 
     def predict(self, observation: Observation, instruction: str) -> KeyframeAction:
-        prediction = self.model.predict(self.batch_for(observation, instruction))
-        self.last_prediction = prediction
+        batch = self.batch_for(observation, instruction)
+        prediction = self.model.predict(batch)
+        self.last_prediction, self._last_batch = prediction, batch
         self.step += 1
         position = cube_to_base(
             prediction.position[0].cpu().numpy()[None].astype(np.float64), self.config.scene_bounds
@@ -122,3 +129,41 @@ class RVAFPolicy:
             gripper_open=bool(prediction.gripper_open[0]),
             ignore_collisions=bool(prediction.ignore_collisions[0]),
         )
+
+    @property
+    def last_batch(self) -> Batch | None:
+        """The latest ``predict``'s model input (None before the first), for diagnostics that
+        run the model again on it (``rvaf_cli.workflows.attention_diagnostics``)."""
+        return self._last_batch
+
+    def diagnostics(self) -> dict[str, np.ndarray]:
+        """The latest ``predict``, per stage s (0-based): ``stage{s}/heatmaps`` (v, S, S)
+        float16 probabilities (summing to 1 per view), ``stage{s}/views_rgb`` (v, S, S, 3)
+        uint8, the RGB of the virtual views the stage saw, and ``stage{s}/point`` (3,) float32,
+        its predicted point in cube coordinates.
+
+        The views are rendered again from the kept cloud (the renderer is deterministic, so
+        they are the images the stage saw), so that ``predict`` keeps nothing it does not
+        need; the cost, one rendering per stage, is paid only when this is called. Attention
+        maps are not included: capturing them (``rvaf_model.analysis.attention``) runs every
+        attention layer a second time. ``RuntimeError`` before the first ``predict``."""
+        prediction, batch = self.last_prediction, self._last_batch
+        if prediction is None or batch is None:
+            raise RuntimeError("diagnostics() needs a predict() first")
+        result: dict[str, np.ndarray] = {}
+        for s, (heatmaps, point) in enumerate(
+            zip(prediction.heatmaps, prediction.stage_points, strict=True)
+        ):
+            # stage 1 (s = 0) sees the whole cube; stage 2 the cube around stage 1's point
+            center = None if s == 0 else prediction.stage_points[s - 1]
+            zoom = 1.0 if center is None else self.config.zoom
+            images = self.model.renderer.render(
+                batch.points, batch.colours, batch.valid, center=center, zoom=zoom
+            )  # (1, v, 10, S, S)
+            rgb = images[0, :, RGB].permute(0, 2, 3, 1)  # (v, S, S, 3) in [0, 1]
+            result[f"stage{s}/heatmaps"] = heatmaps[0].float().cpu().numpy().astype(np.float16)
+            result[f"stage{s}/views_rgb"] = (
+                (rgb.clamp(0.0, 1.0) * 255.0).round().to(torch.uint8).cpu().numpy()
+            )
+            result[f"stage{s}/point"] = point[0].float().cpu().numpy()
+        return result

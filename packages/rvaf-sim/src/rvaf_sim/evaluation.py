@@ -6,6 +6,12 @@ Each step renders an observation, asks the policy for the next keyframe action a
 through the same motion stack as the expert, until the task succeeds or the step budget ends
 (25 steps, as RLBench). A policy that raises, or an episode that crashes, fails that episode
 with the reason; the evaluation carries on.
+
+With ``EvalConfig.save_predictions`` (``rvaf eval --save-predictions``) each episode also
+stores what the policy saw and predicted at each step, from its optional ``diagnostics()``
+(``rvaf_core.policy.DiagnosticPolicy``), in ``predictions/<task>/seed<seed>.safetensors``
+(``rvaf_core.prediction_records``); a policy without the method stores nothing. Off by default:
+then no diagnostics are asked for and nothing is written beside ``results.json``.
 """
 
 from __future__ import annotations
@@ -21,7 +27,8 @@ import numpy as np
 from tqdm import tqdm
 
 from rvaf_core.atomic_files import write_bytes_atomic
-from rvaf_core.policy import Policy
+from rvaf_core.policy import Policy, step_diagnostics
+from rvaf_core.prediction_records import predictions_path, write_predictions
 from rvaf_core.seeds import EvalSplit, check_eval_split, episode_seed
 from rvaf_sim.failure_analysis import FAILURE_CLASSES, EpisodeRecorder, KeyframeStep
 from rvaf_sim.recording import StreamRecorder
@@ -54,8 +61,14 @@ def run_policy_episode(
     max_steps: int = MAX_STEPS,
     config: SimConfig | None = None,
     video_path: Path | None = None,
+    predictions: Path | None = None,
+    run: int = 0,
 ) -> EpisodeResult:
-    """One closed-loop episode of ``policy`` on ``task`` laid out from ``seed``."""
+    """One closed-loop episode of ``policy`` on ``task`` laid out from ``seed``.
+
+    ``predictions``: a file to write the policy's per-step ``diagnostics()`` to, if it has
+    them (``rvaf_core.prediction_records``; ``run`` goes into its metadata)."""
+    diagnostics: list[dict[str, np.ndarray]] | None = [] if predictions is not None else None
     with Simulation(task, seed, config=config) as sim:
         recorder = None
         if video_path is not None:
@@ -73,6 +86,8 @@ def run_policy_episode(
                 reason = f"policy raised {type(error).__name__}: {error}"
                 raised = True
                 break
+            if diagnostics is not None:
+                diagnostics = _collect(policy, diagnostics, task, seed)
             analysis.before_execution(action)
             result = sim.execute(action)
             analysis.after_execution(result)
@@ -91,6 +106,8 @@ def run_policy_episode(
                 sim.observe_state(s.qpos, s.qvel).cameras[camera].rgb for s in recorder.states
             ]
             video = str(write_mp4(video_path, frames, fps=sim.config.record_rate_hz))
+    if predictions is not None and diagnostics:
+        write_predictions(predictions, diagnostics, task=task, seed=seed, run=run)
     failure = analysis.classify(success=success, policy_raised=raised)
     return EpisodeResult(
         task,
@@ -103,6 +120,23 @@ def run_policy_episode(
         failure=failure,
         keyframes=tuple(analysis.steps),
     )
+
+
+def _collect(
+    policy: Policy, collected: list[dict[str, np.ndarray]], task: str, seed: int
+) -> list[dict[str, np.ndarray]] | None:
+    """``collected`` with this step's diagnostics appended; None (stop asking) for a policy
+    without them or whose ``diagnostics()`` failed: the episode itself goes on unchanged."""
+    try:
+        step = step_diagnostics(policy)
+    except Exception:  # diagnostics are a by-product; they never fail the episode
+        logger.exception("%s seed %d: diagnostics() failed; no predictions saved", task, seed)
+        return None
+    if step is None:
+        logger.warning("%s has no diagnostics(); no predictions saved", type(policy).__name__)
+        return None
+    collected.append(step)
+    return collected
 
 
 def evaluation_seeds(episodes: int, run: int = 0, split: EvalSplit = "test") -> list[int]:
@@ -119,6 +153,9 @@ class EvalConfig:
     runs: int = 4  # the paper: 4
     max_steps: int = MAX_STEPS
     video: bool = False  # an mp4 per episode
+    # the policy's per-step diagnostics (heatmaps, virtual views) under predictions/, for
+    # `rvaf view`; off by default, as it costs time and disk space
+    save_predictions: bool = False
     split: EvalSplit = "test"  # 'val' for choosing recipes; 'test' (reported) by default
     sim: SimConfig = field(default_factory=SimConfig)
 
@@ -228,9 +265,19 @@ def evaluate(
         video = None
         if config.video and out is not None:
             video = out / "videos" / task / f"run{run}_seed{seed}.mp4"
+        saved = None
+        if config.save_predictions and out is not None:
+            saved = predictions_path(out, task, seed)
         try:
             result = run_policy_episode(
-                policy, task, seed, max_steps=config.max_steps, config=config.sim, video_path=video
+                policy,
+                task,
+                seed,
+                max_steps=config.max_steps,
+                config=config.sim,
+                video_path=video,
+                predictions=saved,
+                run=run,
             )
         except Exception as error:  # a crash of the simulation fails the episode only
             logger.exception("episode %s seed %d crashed", task, seed)

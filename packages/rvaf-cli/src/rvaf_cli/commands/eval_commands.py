@@ -41,6 +41,13 @@ def eval_command(
     max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 25,
     split: SplitOption = "test",
     video: Annotated[bool, typer.Option("--video", help="An mp4 per episode.")] = False,
+    save_predictions: Annotated[
+        bool,
+        typer.Option(
+            "--save-predictions",
+            help="Store each step's heatmaps and virtual views under predictions/ (for rvaf view).",
+        ),
+    ] = False,
     device: Annotated[str, typer.Option("--device")] = "cpu",
     encoder_weights: Annotated[
         Path | None,
@@ -76,6 +83,7 @@ def eval_command(
             runs=runs,
             max_steps=max_steps,
             video=video,
+            save_predictions=save_predictions,
             split=evaluation_split(split),
         )
     except (UnknownTaskError, ValueError) as error:
@@ -98,9 +106,16 @@ def eval_command(
         policy = RVAFPolicy.from_checkpoint(
             checkpoint, device=device, encoder_weights=encoder_weights
         )
-    report = evaluate(policy, config, out=out)
+    evaluated: object = policy
+    if save_predictions:  # the heatmaps and views come from the policy, attention from here
+        from rvaf_cli.workflows.attention_diagnostics import AttentionDiagnostics
+
+        evaluated = AttentionDiagnostics(policy)
+    report = evaluate(evaluated, config, out=out)
     typer.echo(report.markdown())
     typer.echo(f"results: {out / 'results.md'}, {out / 'results.json'}")
+    if save_predictions:
+        typer.echo(f"predictions: {out / 'predictions'} (rvaf view {out})")
 
 
 def quickstart_command(

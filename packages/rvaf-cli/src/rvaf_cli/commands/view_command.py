@@ -58,12 +58,15 @@ def view_command(
     from rvaf_cli.viewer.sources import ViewSelectionError, ViewSourceError
     from rvaf_cli.viewer.view import view
     from rvaf_core.dataset import DatasetError
+    from rvaf_core.prediction_records import PredictionFileError
 
     with refused(ViewSinkError, OutputPathError):
         sink = choose_sink(save, serve)
         if save is not None:
             check_output_file(save, "--save")
-    with refused(ViewSourceError, ViewSelectionError, DatasetError, EvaluationFileError):
+    with refused(
+        ViewSourceError, ViewSelectionError, DatasetError, EvaluationFileError, PredictionFileError
+    ):
         result = view(
             path,
             sink,
@@ -95,7 +98,12 @@ def _described(result: ViewResult) -> str:
         shown_eval = result.evaluation
         what = (
             f"{len(shown_eval.episodes)} evaluation episodes ({shown_eval.successes} "
-            f"succeeded), {shown_eval.steps} keyframe steps"
+            f"succeeded), {shown_eval.steps} keyframe steps, "
+            + (
+                f"{shown_eval.heatmaps} heatmap images"
+                if shown_eval.heatmaps
+                else "no stored predictions (rvaf eval --save-predictions)"
+            )
         )
     where = {
         "save": f"saved to {result.sink.path}",

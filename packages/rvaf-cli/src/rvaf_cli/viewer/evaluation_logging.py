@@ -16,6 +16,9 @@ Entity paths (docs/ARCHITECTURE.md, "Viewing data"):
     world/errors                     a segment from each prediction to the expert's position
     plots/success                    1 for a success, 0 for a failure
     plots/position_error             mean over the episode's steps, metres
+    evaluation/views/...             per step (timeline ``step``), each stage's heatmap over
+                                     each virtual view, where the evaluation stored them
+                                     (``rvaf eval --save-predictions``; evaluation_predictions)
 
 Everything but the two static entities is logged again at each episode (empty where an
 episode has nothing), so scrubbing the timeline shows one episode at a time.
@@ -23,16 +26,18 @@ episode has nothing), so scrubbing the timeline shows one episode at a time.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
 
 from rvaf_cli.viewer.dataset_logging import AXIS_LENGTH, keyframe_colour
+from rvaf_cli.viewer.evaluation_predictions import log_predictions
 from rvaf_cli.viewer.evaluation_records import EpisodeRecord, EvaluationRecords
 from rvaf_cli.viewer.sources import ViewSelectionError
 from rvaf_core.geometry import quat_to_matrix
+from rvaf_core.prediction_records import PredictionIndex
 
 EXPERT_COLOUR = (120, 160, 255)
 ERROR_COLOUR = (255, 200, 0)
@@ -45,6 +50,7 @@ class LoggedEvaluation:
     episodes: tuple[int, ...]  # positions in results.json
     successes: int
     steps: int  # keyframe steps over those episodes
+    heatmaps: int = 0  # heatmap images logged from stored predictions
 
 
 def select_episodes(
@@ -78,29 +84,45 @@ def select_episodes(
 
 
 def log_evaluation(
-    stream: rr.RecordingStream, records: EvaluationRecords, chosen: Sequence[int]
+    stream: rr.RecordingStream,
+    records: EvaluationRecords,
+    chosen: Sequence[int],
+    predictions: Mapping[int, PredictionIndex] | None = None,
 ) -> LoggedEvaluation:
-    """Log the summary and the episodes at positions ``chosen`` to ``stream``."""
+    """Log the summary and the episodes at positions ``chosen`` to ``stream``, with the stored
+    predictions of those in ``predictions`` (position → its checked file)."""
+    predictions = predictions or {}
     stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     stream.log(
         "evaluation/summary",
         rr.TextDocument(summary_markdown(records), media_type="text/markdown"),
         static=True,
     )
-    steps = 0
+    steps = heatmaps = 0
     for position in chosen:
         episode = records.episodes[position]
         stream.set_time("episode", sequence=position)
-        log_episode(stream, episode, position)
+        log_episode(stream, episode, position, predictions.get(position))
         steps += len(episode.keyframes)
-    return LoggedEvaluation(tuple(chosen), sum(records.episodes[i].success for i in chosen), steps)
+        if position in predictions:
+            heatmaps += log_predictions(stream, predictions[position])
+    successes = sum(records.episodes[i].success for i in chosen)
+    return LoggedEvaluation(tuple(chosen), successes, steps, heatmaps)
 
 
-def log_episode(stream: rr.RecordingStream, episode: EpisodeRecord, position: int) -> None:
-    """One episode's entities at the stream's current time."""
+def log_episode(
+    stream: rr.RecordingStream,
+    episode: EpisodeRecord,
+    position: int,
+    predictions: PredictionIndex | None = None,
+) -> None:
+    """One episode's entities at the stream's current time (its stored predictions aside:
+    ``evaluation_predictions.log_predictions``)."""
     stream.log(
         "evaluation/episode",
-        rr.TextDocument(episode_markdown(episode, position), media_type="text/markdown"),
+        rr.TextDocument(
+            episode_markdown(episode, position, predictions), media_type="text/markdown"
+        ),
     )
     predicted = np.array([s.position for s in episode.keyframes]).reshape(-1, 3)  # (S, 3)
     colours = [keyframe_colour(s.gripper_open) for s in episode.keyframes]
@@ -170,8 +192,11 @@ def summary_markdown(records: EvaluationRecords) -> str:
     return "\n".join(lines) + "\n"
 
 
-def episode_markdown(episode: EpisodeRecord, position: int) -> str:
-    """One episode's outcome and its steps against the expert's, as markdown."""
+def episode_markdown(
+    episode: EpisodeRecord, position: int, predictions: PredictionIndex | None = None
+) -> str:
+    """One episode's outcome, its steps against the expert's and whether its heatmaps and
+    virtual views were stored, as markdown."""
     outcome = "success" if episode.success else f"failure: {episode.failure or 'unclassified'}"
     lines = [
         f"# Episode {position}: {episode.task}, seed {episode.seed}, run {episode.run}",
@@ -197,6 +222,18 @@ def episode_markdown(episode: EpisodeRecord, position: int) -> str:
         )
     if episode.video:
         lines += ["", f"video: `{episode.video}`"]
+    if predictions is None:
+        lines += [
+            "",
+            "No stored predictions for this episode: heatmaps and virtual views are saved only "
+            "by `rvaf eval --save-predictions`.",
+        ]
+    else:
+        lines += [
+            "",
+            f"Predictions: {predictions.steps} steps in `{predictions.path.name}` (heatmaps "
+            "and virtual views under `evaluation/views`, timeline `step`).",
+        ]
     return "\n".join(lines) + "\n"
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from rvaf_cli.viewer.dataset_logging import LoggedEpisode, log_dataset_episode, select_episode
 from rvaf_cli.viewer.evaluation_logging import LoggedEvaluation, log_evaluation, select_episodes
+from rvaf_cli.viewer.evaluation_predictions import episode_predictions
 from rvaf_cli.viewer.evaluation_records import read_evaluation
 from rvaf_cli.viewer.sinks import OpenRecording, SinkChoice, open_recording
 from rvaf_cli.viewer.sources import ViewSource, identify_source
@@ -54,8 +55,14 @@ def view(
         return ViewResult(source, sink, dataset=logged)
     records = read_evaluation(source.path)
     chosen = select_episodes(records, task, episode)
+    predictions = {}  # headers checked here, tensors read while logging
+    for position in chosen:
+        stored = records.episodes[position]
+        found = episode_predictions(source.path, stored.task, stored.seed)
+        if found is not None:
+            predictions[position] = found
     with open_recording(sink, name=f"{source.path.name}: evaluation") as recording:
-        summary = log_evaluation(recording.stream, records, chosen)
+        summary = log_evaluation(recording.stream, records, chosen, predictions)
         if while_open is not None:
             while_open(recording)
     return ViewResult(source, sink, evaluation=summary)
