@@ -84,6 +84,8 @@ class MetaWorldEpisode:
         env.seeded_rand_vec = True  # … from the environment's own generator, seeded below
         env.seed(self.seed)
         self.last_obs, _ = env.reset()
+        # Meta-World's reset runs the simulation for a while: its clock does not start at 0.
+        self.start_time = float(env.data.time)
         env._freeze_rand_vec = True  # the instance stays put until this episode ends
         self.env = env
         self.model: mujoco.MjModel = env.model
@@ -137,7 +139,8 @@ class MetaWorldEpisode:
             joint_positions=self.data.qpos[self._joint_qpos].copy(),
             gripper_opening=self.gripper_opening(),
             gripper_pose=np.concatenate([self.tool_position(), self.tool_quaternion()]),
-            timestamp=float(self.data.time),
+            # the simulated clock from the episode's first frame (docs/ARCHITECTURE.md, time)
+            timestamp=float(self.data.time) - self.start_time,
         )
 
     def close(self) -> None:

@@ -1,0 +1,238 @@
+"""Recording one scripted Meta-World demonstration: the dense stream, its keyframes, and the
+frames and targets that the dataset stores (issue 20).
+
+Meta-World's scripted policy (``metaworld.policies.ENV_POLICY_MAP``) drives a
+``MetaWorldEpisode`` at the environment's own rate (one step = 5 MuJoCo steps of 2.5 ms,
+80 Hz) until a few steps after ``info["success"]`` or the episode's 500 steps. Every step keeps
+what keyframe extraction needs (the arm's joint velocities and the gripper's open state, read
+from the sign of the action's effort: positive closes) and the MuJoCo state that brings the
+step back (``mujoco_state``). Keyframes are found in that stream by the rule real and rvaf
+recordings use (``rvaf_core.keyframes``, thresholds in ``KEYFRAMES``). Only frame 0 (the
+instance after reset) and the keyframes are rendered, from their restored states, as the rvaf
+suite's recorder does (``rvaf_sim.recording``).
+
+Keyframe targets, in the terms of ``rvaf_core.types.KeyframeAction``:
+
+- position: the hand's **mocap** position at the keyframe, the point that Meta-World's action
+  moves (``mocap_pos += 0.01 · action``) and that ``rvaf_sim.metaworld.execution`` servos. It is
+  not the tool point (``tcp_center``, the observation's ``gripper_pose``): the hand follows the
+  mocap through a soft weld, a few centimetres off and lagging when it pushes or pulls
+  (5 cm at rest, and the offset changes while a drawer is pulled); replaying mocap points
+  solved more instances than tool points in the probe (``suites/metaworld/probes``).
+- quaternion: the hand's fixed orientation, the mocap's (Meta-World holds it constant; its
+  action space has no rotation), x, y, z, w.
+- gripper open: the expert's command at the keyframe.
+- ignore collisions: always true. Meta-World's motions are straight servo moves with no planner
+  that could avoid contact, and most of its tasks are made of contact (pushing, pressing).
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from rvaf_core.geometry import quat_wxyz_to_xyzw
+from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
+from rvaf_core.types import KeyframeAction, Observation
+from rvaf_sim.metaworld.environment import (
+    DEFAULT_CAMERAS,
+    EPISODE_STEPS,
+    IMAGE_SIZE,
+    MetaWorldEpisode,
+)
+from rvaf_sim.metaworld.mujoco_state import MuJoCoState
+
+logger = logging.getLogger(__name__)
+
+# Measured by suites/metaworld/probes/keyframe_ceiling.py (MT10 × 6 instances, replaying the
+# keyframes on the same instance by servoing the mocap): 1.0 rad/s solved 34 of 60, where
+# PerAct's 0.1 rad/s (tuned on RLBench's 20 Hz, slower arm) finds too few stops in Meta-World's
+# fast scripted motions. The stop buffer keeps PerAct's 4 frames (50 ms at 80 Hz), as measured.
+KEYFRAMES = KeyframeConfig(velocity_threshold=1.0, stop_buffer=4)
+# Steps the expert runs on after its first success, so that the last keyframe is the settled
+# end of the motion rather than the instant the success check first held (the probe's 10).
+STEPS_AFTER_SUCCESS = 10
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    """How a demonstration is recorded and rendered."""
+
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS  # Meta-World camera names, dataset order
+    image_size: int = IMAGE_SIZE  # pixels, square
+    keyframes: KeyframeConfig = KEYFRAMES  # the stop rule's thresholds (above)
+    steps_after_success: int = STEPS_AFTER_SUCCESS  # environment steps
+    step_limit: int = EPISODE_STEPS  # environment steps; Meta-World's episode is 500
+    segmentation: bool = True  # store body-id segmentation with the frames (optional data)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.cameras, str) or not self.cameras:
+            raise ValueError(f"cameras must be one or more camera names, got {self.cameras!r}")
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        if not isinstance(self.image_size, int) or self.image_size < 1:
+            raise ValueError(f"image_size must be a positive integer, got {self.image_size!r}")
+        if self.steps_after_success < 0:
+            raise ValueError(f"steps_after_success must be >= 0, got {self.steps_after_success}")
+        if not 1 <= self.step_limit <= EPISODE_STEPS:
+            raise ValueError(
+                f"step_limit must be in [1, {EPISODE_STEPS}] (Meta-World's episode), "
+                f"got {self.step_limit}"
+            )
+
+
+@dataclass(frozen=True)
+class ExpertStep:
+    """What one environment step of the expert leaves behind."""
+
+    action: np.ndarray  # (4,) Meta-World action: xyz displacement in [-1, 1] cm, effort
+    joint_velocities: np.ndarray  # (7,) arm joints after the step, rad/s
+    gripper_open: bool  # the step's command: open unless its effort is positive
+    mocap_position: np.ndarray  # (3,) metres, base frame, after the step
+    tool_position: np.ndarray  # (3,) Meta-World's tcp_center after the step, metres
+    success: bool  # info["success"] of this step
+    state: MuJoCoState  # to render this step later
+
+
+@dataclass(frozen=True)
+class ExpertStream:
+    """The dense stream of one scripted run: the state before step 1, then every step."""
+
+    task: str
+    seed: int
+    initial: MuJoCoState  # the instance after reset (the dataset's frame 0)
+    steps: tuple[ExpertStep, ...]
+    success_step: int | None  # the first step (1-based) whose info said success, or None
+
+    @property
+    def success(self) -> bool:
+        return self.success_step is not None
+
+
+@dataclass(frozen=True)
+class MetaWorldDemonstration:
+    """One recorded demonstration, ready for ``DatasetWriter.write_episode``.
+
+    An unsuccessful expert's demonstration is not rendered (no frames, no keyframes): it is
+    never written."""
+
+    stream: ExpertStream
+    instruction: str
+    keyframe_steps: tuple[int, ...] = ()  # environment steps (1-based) of the keyframes
+    frames: tuple[Observation, ...] = ()  # frame 0, then one per keyframe
+    keyframe_indices: tuple[int, ...] = ()  # indices into ``frames``: 1 … K
+    keyframe_actions: tuple[KeyframeAction, ...] = ()
+
+    @property
+    def success(self) -> bool:
+        return self.stream.success
+
+
+def run_expert(episode: MetaWorldEpisode, config: RecordConfig) -> ExpertStream:
+    """Drive a freshly built ``episode`` with its task's scripted policy (module docstring)."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    if episode.steps != 0:
+        raise ValueError(f"the expert needs a fresh episode; this one ran {episode.steps} steps")
+    policy = ENV_POLICY_MAP[episode.task.env_id]()
+    data = episode.data
+    initial = MuJoCoState.capture(data)
+    steps: list[ExpertStep] = []
+    success_step: int | None = None
+    while len(steps) < config.step_limit:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the policies warn whenever a response is clipped
+            action = np.asarray(policy.get_action(episode.last_obs), dtype=np.float64)
+        info = episode.step(action)
+        succeeded = bool(info["success"])
+        steps.append(
+            ExpertStep(
+                action=action.copy(),
+                joint_velocities=episode.joint_velocities(),
+                gripper_open=bool(action[3] <= 0.0),  # Meta-World: a positive effort closes
+                mocap_position=data.mocap_pos[0].copy(),
+                tool_position=episode.tool_position(),
+                success=succeeded,
+                state=MuJoCoState.capture(data),
+            )
+        )
+        if succeeded and success_step is None:
+            success_step = len(steps)
+        if success_step is not None and len(steps) >= success_step + config.steps_after_success:
+            break
+    return ExpertStream(episode.task.name, episode.seed, initial, tuple(steps), success_step)
+
+
+def keyframe_steps(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> tuple[int, ...]:
+    """The environment steps (1-based) that are keyframes of ``stream``.
+
+    The rule sees the steps' states only, not the state before step 1: that is the stream the
+    probe measured ``KEYFRAMES`` on (an arm at rest at reset would also start the stop buffer
+    one frame early)."""
+    if not stream.steps:
+        return ()
+    velocities = np.array([s.joint_velocities for s in stream.steps])  # (T, 7) rad/s
+    gripper = np.array([s.gripper_open for s in stream.steps])  # (T,)
+    return tuple(int(i) + 1 for i in extract_keyframes(velocities, gripper, config))
+
+
+def hand_orientation(state: MuJoCoState) -> np.ndarray:
+    """The hand's fixed orientation (its mocap's), unit quaternion x, y, z, w."""
+    quat = quat_wxyz_to_xyzw(state.mocap_quat[0])
+    return quat / np.linalg.norm(quat)  # Meta-World sets it to (1, 0, 1, 0), not unit
+
+
+def render_state(
+    episode: MetaWorldEpisode, state: MuJoCoState, *, segmentation: bool = True
+) -> Observation:
+    """The observation of ``episode`` in ``state`` (restored into the episode's data)."""
+    state.restore(episode.model, episode.data)
+    return episode.observe(segmentation=segmentation)
+
+
+def demonstration_from_stream(
+    episode: MetaWorldEpisode, stream: ExpertStream, config: RecordConfig
+) -> MetaWorldDemonstration:
+    """Find the keyframes of a successful ``stream`` and render its stored frames in
+    ``episode`` (the one it ran in; its live state is overwritten)."""
+    instruction = episode.task.instruction
+    if not stream.success:
+        return MetaWorldDemonstration(stream, instruction)
+    steps = keyframe_steps(stream, config.keyframes)
+    by_step = [stream.steps[k - 1] for k in steps]
+    states = [stream.initial, *(s.state for s in by_step)]
+    frames = tuple(
+        render_state(episode, state, segmentation=config.segmentation) for state in states
+    )
+    actions = tuple(
+        KeyframeAction(
+            position=step.mocap_position,
+            quaternion=hand_orientation(step.state),
+            gripper_open=step.gripper_open,
+            ignore_collisions=True,  # see the module docstring
+        )
+        for step in by_step
+    )
+    logger.debug("%s seed %d: keyframes at steps %s", stream.task, stream.seed, steps)
+    return MetaWorldDemonstration(
+        stream,
+        instruction,
+        keyframe_steps=steps,
+        frames=frames,
+        keyframe_indices=tuple(range(1, len(frames))),
+        keyframe_actions=actions,
+    )
+
+
+def record_demonstration(
+    task: str, seed: int, config: RecordConfig | None = None
+) -> MetaWorldDemonstration:
+    """Run the scripted expert of ``task`` on instance ``seed`` and record it."""
+    config = config or RecordConfig()
+    with MetaWorldEpisode(
+        task, seed, cameras=config.cameras, image_size=config.image_size
+    ) as episode:
+        stream = run_expert(episode, config)
+        return demonstration_from_stream(episode, stream, config)

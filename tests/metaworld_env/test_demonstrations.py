@@ -1,0 +1,185 @@
+"""Meta-World demonstrations into the dataset format, and their keyframes executed back (runs
+in suites/metaworld's environment: `uv run --project suites/metaworld pytest tests/metaworld_env`;
+skipped elsewhere)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld", reason="Meta-World runs in its own environment (suites/metaworld)")
+
+from metaworld.policies import ENV_POLICY_MAP
+
+from rvaf_core.dataset import Dataset
+from rvaf_core.seeds import TRAIN_SEEDS
+from rvaf_sim.metaworld.collection import CREATOR, collect_metaworld
+from rvaf_sim.metaworld.demonstrations import KEYFRAMES, RecordConfig, render_state
+from rvaf_sim.metaworld.environment import DEFAULT_CAMERAS, SCENE_BOUNDS, MetaWorldEpisode
+from rvaf_sim.metaworld.execution import run_keyframe_episode
+from rvaf_sim.metaworld.mujoco_state import MuJoCoState
+from rvaf_sim.metaworld.suite import metaworld_task
+
+SIZE = 32  # pixels: small, the tests look at geometry and bookkeeping, not at pictures
+CONFIG = RecordConfig(image_size=SIZE)
+TASKS = ("reach", "drawer-open")
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    out = tmp_path_factory.mktemp("metaworld") / "dataset"
+    report = collect_metaworld(TASKS, 1, out, config=CONFIG, progress=False)
+    return out, report
+
+
+def expert_actions(episode, steps):
+    """Drive ``episode`` with its scripted policy for ``steps`` steps, as the recorder does."""
+    policy = ENV_POLICY_MAP[episode.task.env_id]()
+    for _ in range(steps):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            episode.step(policy.get_action(episode.last_obs))
+
+
+def test_every_task_gets_a_successful_demonstration_from_a_training_seed(collected):
+    out, report = collected
+    assert [t.task for t in report.tasks] == list(TASKS)
+    for task in report.tasks:
+        assert task.written == 1
+        assert task.failed_episodes == ()
+        assert task.expert_successes >= 1
+    dataset = Dataset(out)
+    for task in TASKS:
+        episode = dataset.load_episode(task, 0)
+        assert episode.success
+        assert episode.seed in TRAIN_SEEDS
+        assert episode.instruction == metaworld_task(task).instruction
+        assert len(episode.keyframe_actions) >= 1
+        assert episode.extra["expert_success_step"] <= episode.extra["expert_steps"]
+
+
+def test_the_dataset_reads_back_with_the_right_shapes_units_and_cameras(collected):
+    out, _ = collected
+    dataset = Dataset(out)
+    assert dataset.creator == CREATOR
+    assert dataset.cameras == DEFAULT_CAMERAS
+    assert dataset.image_size == (SIZE, SIZE)
+    np.testing.assert_array_equal(dataset.scene_bounds, SCENE_BOUNDS)
+    assert dataset.tasks == dict.fromkeys(TASKS, 1)
+    assert dataset.config["keyframes"]["velocity_threshold"] == KEYFRAMES.velocity_threshold
+    low, high = np.array(SCENE_BOUNDS[:3]), np.array(SCENE_BOUNDS[3:])
+    for task in TASKS:
+        episode = dataset.load_episode(task, 0)
+        frames = episode.frames
+        # frame 0 and one per keyframe, the keyframes in order
+        assert len(frames) == len(episode.keyframe_actions) + 1
+        assert episode.keyframe_indices == tuple(range(1, len(frames)))
+        assert frames[0].timestamp == 0.0  # the simulated clock from the first frame
+        times = [f.timestamp for f in frames]
+        assert times == sorted(times)
+        assert len(set(times)) == len(times)
+        for frame in frames:
+            assert tuple(frame.cameras) == DEFAULT_CAMERAS
+            assert frame.joint_positions.shape == (7,)
+            assert 0.0 <= frame.gripper_opening < 0.2  # metres between the finger pads
+            for view in frame.cameras.values():
+                assert view.rgb.shape == (SIZE, SIZE, 3)
+                assert view.rgb.dtype == np.uint8
+                assert view.depth.shape == (SIZE, SIZE)
+                assert view.depth.dtype == np.float32
+                seen = view.depth[view.depth > 0]
+                # metres: the table a metre or two away, the room's walls within 20 m
+                assert seen.size > 0
+                assert 0.1 < np.median(seen) < 3.0
+                assert seen.max() < 20.0
+        hand = frames[0].gripper_pose[3:]
+        for action in episode.keyframe_actions:
+            assert np.all(action.position > low)
+            assert np.all(action.position < high)
+            assert action.ignore_collisions
+            # Meta-World's hand keeps one orientation: the action's, within the weld's give
+            np.testing.assert_allclose(action.quaternion, [0, 0.5**0.5, 0, 0.5**0.5], atol=1e-9)
+            assert abs(np.dot(action.quaternion, hand)) > 0.99
+    # reaching is one motion; opening a drawer is several (above the handle, down, pull)
+    assert len(dataset.load_episode("drawer-open", 0).keyframe_actions) > 1
+
+
+def test_a_stored_frame_is_what_a_live_render_at_that_step_shows(collected):
+    out, _ = collected
+    stored = Dataset(out).load_episode("drawer-open", 0)
+    step = stored.extra["keyframe_steps"][0]
+    with MetaWorldEpisode("drawer-open", stored.seed, image_size=SIZE) as episode:
+        expert_actions(episode, step)  # the expert is deterministic: the same run again
+        live = episode.observe()
+    for name in DEFAULT_CAMERAS:
+        np.testing.assert_array_equal(stored.frames[1].cameras[name].rgb, live.cameras[name].rgb)
+        np.testing.assert_array_equal(
+            stored.frames[1].cameras[name].depth, live.cameras[name].depth
+        )
+    np.testing.assert_array_equal(stored.frames[1].joint_positions, live.joint_positions)
+
+
+def test_a_restored_state_renders_and_continues_as_the_live_one():
+    with MetaWorldEpisode("drawer-open", TRAIN_SEEDS[3], image_size=SIZE) as episode:
+        expert_actions(episode, 20)
+        state = MuJoCoState.capture(episode.data)
+        live = episode.observe()
+        action = np.array([0.3, -0.2, 0.1, 1.0])
+        episode.step(action)
+        after = episode.data.qpos.copy()
+        expert_actions(episode, 15)  # somewhere else
+        restored = render_state(episode, state)
+        for name in DEFAULT_CAMERAS:
+            np.testing.assert_array_equal(restored.cameras[name].rgb, live.cameras[name].rgb)
+            np.testing.assert_array_equal(
+                restored.cameras[name].segmentation, live.cameras[name].segmentation
+            )
+        assert restored.timestamp == live.timestamp
+        episode.step(action)
+        np.testing.assert_allclose(episode.data.qpos, after, atol=1e-12)
+
+
+def replayed(task, episode):
+    actions = iter(episode.keyframe_actions)
+    return run_keyframe_episode(
+        lambda observation, instruction: next(actions),
+        task,
+        episode.seed,
+        max_keyframes=len(episode.keyframe_actions),
+        image_size=SIZE,
+    )
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_replaying_the_stored_keyframes_solves_the_instance(collected, task):
+    out, _ = collected
+    result = replayed(task, Dataset(out).load_episode(task, 0))
+    assert result.success, result
+    assert 0 < result.steps <= 500
+    assert result.keyframes[-1].success
+
+
+def test_an_expert_that_fails_is_not_written(tmp_path):
+    # three steps are too few for any expert: every attempt fails, nothing is written
+    report = collect_metaworld(
+        ["reach"],
+        1,
+        tmp_path / "d",
+        config=RecordConfig(image_size=SIZE, step_limit=3),
+        progress=False,
+    )
+    (task,) = report.tasks
+    assert task.written == 0
+    assert task.failed_episodes == (0,)
+    assert task.expert_successes == 0
+    assert task.expert_attempts == 8
+    assert Dataset(tmp_path / "d").episodes() == []
+
+
+def test_a_rerun_skips_the_episodes_already_written(collected):
+    out, _ = collected
+    report = collect_metaworld(["reach"], 1, out, config=CONFIG, progress=False)
+    (task,) = report.tasks
+    assert task.skipped_existing == 1
+    assert task.written == 0
+    assert task.expert_attempts == 0
