@@ -37,8 +37,12 @@ def eval_command(
     tasks: Annotated[list[str], typer.Option("--tasks", "-t", help="Task names or 'all'.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Where results go.")] = Path("eval"),
     episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 25,
-    runs: Annotated[int, typer.Option("--runs", min=1)] = 4,
-    max_steps: Annotated[int, typer.Option("--max-steps", min=1)] = 25,
+    runs: Annotated[
+        int | None, typer.Option("--runs", min=1, help="Runs per episode (rvaf suite; 4).")
+    ] = None,
+    max_steps: Annotated[
+        int, typer.Option("--max-steps", min=1, help="Keyframes per episode at most.")
+    ] = 25,
     split: SplitOption = "test",
     video: Annotated[bool, typer.Option("--video", help="An mp4 per episode.")] = False,
     save_predictions: Annotated[
@@ -56,8 +60,34 @@ def eval_command(
             help="RVAF++: SAM2 weights here instead of where the checkpoint remembers them.",
         ),
     ] = None,
+    suite: Annotated[
+        str,
+        typer.Option(
+            "--suite",
+            help="'rvaf' or 'metaworld' (its instances in suites/metaworld's environment, the "
+            "policy served to it on loopback; one run per instance).",
+        ),
+    ] = "rvaf",
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
+    if suite == "metaworld":
+        _eval_metaworld(
+            checkpoint,
+            tasks,
+            out,
+            episodes,
+            runs,
+            max_steps,
+            split,
+            video,
+            save_predictions,
+            device,
+            encoder_weights,
+        )
+        return
+    if suite != "rvaf":
+        fail(f"--suite must be rvaf or metaworld, got {suite!r}")
+    runs = 4 if runs is None else runs
     from rvaf_cli.errors import refused
     from rvaf_model.checkpoint.files import CheckpointError
     from rvaf_model.checkpoint.training_state import training_cameras
@@ -116,6 +146,78 @@ def eval_command(
     typer.echo(f"results: {out / 'results.md'}, {out / 'results.json'}")
     if save_predictions:
         typer.echo(f"predictions: {out / 'predictions'} (rvaf view {out})")
+
+
+def _eval_metaworld(
+    checkpoint: Path,
+    tasks: list[str],
+    out: Path,
+    episodes: int,
+    runs: int | None,
+    max_steps: int,
+    split: str,
+    video: bool,
+    save_predictions: bool,
+    device: str,
+    encoder_weights: Path | None,
+) -> None:
+    from rvaf_cli.errors import refused
+    from rvaf_cli.workflows.metaworld_suite import MetaWorldSuiteError, evaluate_metaworld_policy
+    from rvaf_model.checkpoint.files import CheckpointError
+    from rvaf_model.checkpoint.training_state import training_cameras
+    from rvaf_model.encoders.sam2_weights import Sam2WeightsError
+    from rvaf_model.policy import RVAFPolicy
+    from rvaf_model.training.loop import (
+        TrainingError,
+        check_device,
+        check_output_directory,
+        resolve_device,
+    )
+    from rvaf_sim.metaworld.suite import UnknownMetaWorldTaskError, chosen_metaworld_tasks
+
+    unsupported = [
+        flag
+        for flag, given in (
+            ("--runs", runs is not None),
+            ("--video", video),
+            ("--save-predictions", save_predictions),
+        )
+        if given
+    ]
+    if unsupported:
+        fail(
+            f"--suite metaworld runs each instance once, without videos or predictions: drop "
+            f"{unsupported}"
+        )
+    try:
+        names = chosen_metaworld_tasks(split_names(tasks))
+        chosen_split = evaluation_split(split)
+    except UnknownMetaWorldTaskError as error:
+        fail(str(error))
+    with refused(TrainingError):
+        device = resolve_device(check_device(device))
+        check_output_directory(out)
+    with refused(CheckpointError):
+        cameras = training_cameras(checkpoint)
+    with refused(CheckpointError, Sam2WeightsError):
+        policy = RVAFPolicy.from_checkpoint(
+            checkpoint, device=device, encoder_weights=encoder_weights
+        )
+    with refused(MetaWorldSuiteError, ConnectionError):
+        status = evaluate_metaworld_policy(
+            policy,
+            f"rvaf checkpoint {checkpoint}",
+            names,
+            out,
+            episodes=episodes,
+            split=chosen_split,
+            max_keyframes=max_steps,
+            cameras=cameras,
+            image_size=None,
+        )
+    if status != 0:
+        raise typer.Exit(code=status)
+    typer.echo(f"results: {out / 'results.md'}, {out / 'results.json'}")
 
 
 def quickstart_command(

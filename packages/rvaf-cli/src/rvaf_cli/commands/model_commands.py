@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from rvaf_model.config import RVAFConfig
 
 
 def train_command(
@@ -88,6 +91,8 @@ def train_command(
             )
     except ValueError as error:
         fail(str(error))
+    with refused(DatasetError):
+        config = _scene_bounds_of_the_data(config, data, overrides or [])
     options = TrainOptions(
         data=data,
         out=out,
@@ -114,3 +119,23 @@ def train_command(
             f"{loss_text}"
         )
     typer.echo(f"checkpoint: {out / 'checkpoint'}; curves: {out / 'loss_curve.png'}")
+
+
+def _scene_bounds_of_the_data(config: RVAFConfig, data: Path, overrides: list[str]) -> RVAFConfig:
+    """``config`` in the scene cube the dataset was recorded in (its ``dataset.json``), unless
+    ``--set scene_bounds=…`` chose one (which training then checks against the dataset's). A
+    dataset from the bridge or from Meta-World has its own cube; the presets hold the rvaf
+    suite's."""
+    import dataclasses
+
+    from rvaf_core.dataset import Dataset
+
+    if any(o.partition("=")[0].strip() == "scene_bounds" for o in overrides):
+        return config
+    recorded = tuple(float(b) for b in Dataset(data).scene_bounds)
+    if recorded == tuple(config.scene_bounds):
+        return config
+    typer.echo(
+        f"scene cube from {data}: {list(recorded)} (the preset's: {list(config.scene_bounds)})"
+    )
+    return dataclasses.replace(config, scene_bounds=recorded)

@@ -125,9 +125,24 @@ def collect_command(
     instruction: Annotated[
         str | None, typer.Option("--instruction", "-i", help="Real robot: the task's instruction.")
     ] = None,
+    suite: Annotated[
+        str,
+        typer.Option(
+            "--suite",
+            help="'rvaf' (this project's tasks) or 'metaworld' (Meta-World's scripted experts, "
+            "in suites/metaworld's environment; --tasks takes names, mt10, a group or all).",
+        ),
+    ] = "rvaf",
 ) -> None:
     """Record demonstrations into a dataset (resumable): scripted in simulation, or from the
     bridge with --robot."""
+    if suite not in SUITES:
+        from rvaf_cli.errors import fail
+
+        fail(f"--suite must be one of {', '.join(SUITES)}, got {suite!r}")
+    if suite == "metaworld":
+        _collect_metaworld(tasks, episodes, out, seed, robot, cameras, video, workers)
+        return
     from rvaf_cli.errors import fail, refused
     from rvaf_cli.output_checks import OutputPathError, check_dataset_output
     from rvaf_core.dataset import DatasetError
@@ -246,3 +261,39 @@ def _collect_from_bridge(
         typer.echo(f"  failed: {task} episode {index}: {failure}")
     if report.failed:
         raise typer.Exit(code=1)
+
+
+def _collect_metaworld(
+    tasks: list[str],
+    episodes: int,
+    out: Path,
+    seed: int,
+    robot: str | None,
+    cameras: list[str] | None,
+    video: bool,
+    workers: int,
+) -> None:
+    from rvaf_cli.errors import fail
+    from rvaf_cli.workflows.metaworld_suite import MetaWorldSuiteError, collect_metaworld_demos
+    from rvaf_sim.metaworld.suite import UnknownMetaWorldTaskError, chosen_metaworld_tasks
+
+    unsupported = [
+        flag
+        for flag, given in (
+            ("--robot", robot is not None),
+            ("--cameras", bool(cameras)),
+            ("--video", video),
+            ("--workers", workers != 1),
+        )
+        if given
+    ]
+    if unsupported:
+        fail(f"--suite metaworld records its own four cameras in one process; drop {unsupported}")
+    try:
+        names = chosen_metaworld_tasks(split_names(tasks))
+        status = collect_metaworld_demos(names, episodes, out, seed=seed)
+    except (UnknownMetaWorldTaskError, MetaWorldSuiteError) as error:
+        fail(str(error))
+    if status != 0:
+        raise typer.Exit(code=status)
+    typer.echo(f"Meta-World demonstrations of {len(names)} tasks in {out}")

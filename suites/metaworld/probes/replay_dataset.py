@@ -1,0 +1,56 @@
+"""Replay a Meta-World dataset's stored keyframes on their own instances: the ceiling that a
+keyframe policy trained on it cannot exceed, measured with the evaluator's executor. Run in
+Meta-World's environment:
+
+    uv run --project suites/metaworld python suites/metaworld/probes/replay_dataset.py DATASET
+
+Per task: how many of its demonstrations succeed when only their keyframes are executed
+(``rvaf_sim.metaworld.execution.run_keyframe_episode``, as ``rvaf eval --suite metaworld`` runs
+a policy's answers). Prints a table and the mean over tasks; ``--json FILE`` writes them too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+from tqdm import tqdm
+
+from rvaf_core.atomic_files import write_json_atomic
+from rvaf_core.dataset import Dataset
+from rvaf_sim.metaworld.execution import run_keyframe_episode
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("dataset", type=Path)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    dataset = Dataset(args.dataset)
+    solved: dict[str, list[bool]] = defaultdict(list)
+    for task, index in tqdm(dataset.episodes(), desc="replay", unit="episode"):
+        episode = dataset.load_episode(task, index)
+        actions = iter(episode.keyframe_actions)
+        result = run_keyframe_episode(
+            lambda observation, instruction, actions=actions: next(actions),
+            task,
+            episode.seed,
+            max_keyframes=len(episode.keyframe_actions),
+            image_size=dataset.image_size[0],
+        )
+        solved[task].append(result.success)
+    rates = {task: sum(runs) / len(runs) for task, runs in solved.items()}
+    print("| task | demonstrations | replayed keyframes solve % |")
+    print("|---|---:|---:|")
+    for task, runs in solved.items():
+        print(f"| {task} | {len(runs)} | {100 * rates[task]:.0f} |")
+    mean = sum(rates.values()) / len(rates)
+    print(f"| **mean over {len(rates)} tasks** | | **{100 * mean:.1f}** |")
+    if args.json is not None:
+        write_json_atomic(args.json, {"tasks": rates, "mean": mean}, "replay ceiling")
+
+
+if __name__ == "__main__":
+    main()
