@@ -14,7 +14,13 @@ from metaworld.policies import ENV_POLICY_MAP
 from rvaf_core.dataset import Dataset
 from rvaf_core.seeds import TRAIN_SEEDS
 from rvaf_sim.metaworld.collection import CREATOR, collect_metaworld
-from rvaf_sim.metaworld.demonstrations import KEYFRAMES, RecordConfig, render_state
+from rvaf_sim.metaworld.demonstrations import (
+    KEYFRAMES,
+    RecordConfig,
+    record_demonstration,
+    render_state,
+    settled_gripper_states,
+)
 from rvaf_sim.metaworld.environment import DEFAULT_CAMERAS, SCENE_BOUNDS, MetaWorldEpisode
 from rvaf_sim.metaworld.execution import run_keyframe_episode
 from rvaf_sim.metaworld.mujoco_state import MuJoCoState
@@ -183,3 +189,51 @@ def test_a_rerun_skips_the_episodes_already_written(collected):
     assert task.skipped_existing == 1
     assert task.written == 0
     assert task.expert_attempts == 0
+
+
+# Experts that move on from a sub-goal without stopping (the stop rule alone found one keyframe
+# for button-press-topdown and none of the grasp of peg-insert-side); pick-place grasps.
+@pytest.mark.parametrize("task", ["button-press-topdown", "peg-insert-side", "pick-place"])
+def test_pausing_at_the_experts_subgoals_gives_keyframes_that_solve_the_instance(task):
+    demo = record_demonstration(task, TRAIN_SEEDS[0], CONFIG)
+    assert demo.success
+    assert len(demo.keyframe_actions) >= 2
+    actions = iter(demo.keyframe_actions)
+    result = run_keyframe_episode(
+        lambda observation, instruction: next(actions),
+        task,
+        TRAIN_SEEDS[0],
+        max_keyframes=len(demo.keyframe_actions),
+        image_size=SIZE,
+    )
+    assert result.success, result
+
+
+def test_without_the_pauses_the_stop_rule_misses_the_button_presss_approach():
+    paused = record_demonstration("button-press-topdown", TRAIN_SEEDS[0], CONFIG)
+    plain = record_demonstration(
+        "button-press-topdown",
+        TRAIN_SEEDS[0],
+        RecordConfig(image_size=SIZE, pause_at_subgoals=False),
+    )
+    assert plain.success
+    assert len(plain.keyframe_actions) < len(paused.keyframe_actions)
+    # the approach above the button (10 cm over it) is a keyframe only with the pauses
+    heights = [a.position[2] for a in paused.keyframe_actions]
+    assert max(heights) - min(heights) > 0.05
+    assert len(plain.stream.steps) < len(paused.stream.steps)  # the pauses are real steps
+
+
+def test_a_grasp_takes_effect_where_the_fingers_closed_on_the_object():
+    demo = record_demonstration("pick-place", TRAIN_SEEDS[0], CONFIG)
+    states = settled_gripper_states(demo.stream)
+    commands = np.array([s.gripper_open for s in demo.stream.steps])
+    closed_command = int(np.argmin(commands))  # the expert's first close command
+    closed_state = int(np.argmin(states))
+    assert not commands[closed_command]
+    assert closed_state > closed_command  # later: once the fingers stopped moving
+    openings = np.array([s.finger_opening for s in demo.stream.steps])
+    assert openings[closed_state] < openings[closed_command] - 0.03  # they did close
+    first_closed = next(a for a in demo.keyframe_actions if not a.gripper_open)
+    # the grasp keyframe is low, at the object, not where the close command was given
+    assert first_closed.position[2] < demo.stream.steps[closed_command].mocap_position[2]

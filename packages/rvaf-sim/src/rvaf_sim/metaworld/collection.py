@@ -77,6 +77,7 @@ def metaworld_writer(
             "steps_after_success": config.steps_after_success,
             "step_limit": config.step_limit,
             "segmentation": config.segmentation,
+            "pause_at_subgoals": config.pause_at_subgoals,
             "seed_offset": seed_offset,
         },
     )

@@ -7,7 +7,21 @@ Meta-World's scripted policy (``metaworld.policies.ENV_POLICY_MAP``) drives a
 what keyframe extraction needs (the arm's joint velocities and the gripper's open state, read
 from the sign of the action's effort: positive closes) and the MuJoCo state that brings the
 step back (``mujoco_state``). Keyframes are found in that stream by the rule real and rvaf
-recordings use (``rvaf_core.keyframes``, thresholds in ``KEYFRAMES``). Only frame 0 (the
+recordings use (``rvaf_core.keyframes``, thresholds in ``KEYFRAMES``).
+
+Pauses at sub-goals. Meta-World's experts are written as a sequence of sub-goals (above the
+handle, down onto it, pull) and move on to the next the moment the hand is within a tolerance of
+the current one, without stopping, so the stop rule sees none of them: replaying only what it
+found solved 56 % of the MT10 demonstrations (button-press-topdown, door-open, window-open and
+peg-insert-side none; ``suites/metaworld/probes/replay_dataset.py``). RLBench's demonstrations
+stop at their waypoints by construction. So the recorder holds the arm still (a zero
+displacement, the same finger effort) whenever the expert's target point (its policy's
+``_desired_pos``) jumps by more than ``SUBGOAL_JUMP`` in one step after the hand has travelled
+``SUBGOAL_TRAVEL`` since the previous pause, until every arm joint has been
+below the stop rule's threshold for its buffer, or ``PAUSE_STEPS`` steps; then the expert goes
+on. The stream stays dense and the same rule finds the keyframes; the pauses are part of the
+demonstration (they count toward its 500 steps). A target that follows a moving object (a
+drawer being pulled) moves millimetres per step and causes no pause. Only frame 0 (the
 instance after reset) and the keyframes are rendered, from their restored states, as the rvaf
 suite's recorder does (``rvaf_sim.recording``).
 
@@ -21,7 +35,8 @@ Keyframe targets, in the terms of ``rvaf_core.types.KeyframeAction``:
   solved more instances than tool points in the probe (``suites/metaworld/probes``).
 - quaternion: the hand's fixed orientation, the mocap's (Meta-World holds it constant; its
   action space has no rotation), x, y, z, w.
-- gripper open: the expert's command at the keyframe.
+- gripper open: the expert's command at the keyframe, taking effect where the fingers settled
+  (``settled_gripper_states``).
 - ignore collisions: always true. Meta-World's motions are straight servo moves with no planner
   that could avoid contact, and most of its tasks are made of contact (pushing, pressing).
 """
@@ -30,6 +45,7 @@ from __future__ import annotations
 
 import logging
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +71,18 @@ KEYFRAMES = KeyframeConfig(velocity_threshold=1.0, stop_buffer=4)
 # Steps the expert runs on after its first success, so that the last keyframe is the settled
 # end of the motion rather than the instant the success check first held (the probe's 10).
 STEPS_AFTER_SUCCESS = 10
+# The expert's target point moving this far between two steps is a new sub-goal (metres). On
+# MT10 (the first training seed) the experts' sub-goals jumped 6 to 40 cm; a target that
+# follows a moving object moved at most 2.1 cm per step (the door handle as the door swings).
+SUBGOAL_JUMP = 0.03
+# Finger pads moving less than this in one step have settled (metres): closing at full effort
+# they move 2 to 7 mm per step and stop within 1 mm (pick-place, peg-insert-side).
+FINGERS_SETTLED = 0.001
+FINGERS_SETTLE_STEPS = 20  # a command the fingers never move for takes effect after this
+# A switch before the mocap has moved this far from the previous pause (or the reset) is not a
+# sub-goal reached: window-open's target switches after its first step (metres).
+SUBGOAL_TRAVEL = 0.02
+PAUSE_STEPS = 40  # environment steps (0.5 s) the arm is held at most at a sub-goal
 
 
 @dataclass(frozen=True)
@@ -67,6 +95,7 @@ class RecordConfig:
     steps_after_success: int = STEPS_AFTER_SUCCESS  # environment steps
     step_limit: int = EPISODE_STEPS  # environment steps; Meta-World's episode is 500
     segmentation: bool = True  # store body-id segmentation with the frames (optional data)
+    pause_at_subgoals: bool = True  # hold the arm still at the expert's sub-goals (above)
 
     def __post_init__(self) -> None:
         if isinstance(self.cameras, str) or not self.cameras:
@@ -90,6 +119,7 @@ class ExpertStep:
     action: np.ndarray  # (4,) Meta-World action: xyz displacement in [-1, 1] cm, effort
     joint_velocities: np.ndarray  # (7,) arm joints after the step, rad/s
     gripper_open: bool  # the step's command: open unless its effort is positive
+    finger_opening: float  # metres between the finger pads after the step
     mocap_position: np.ndarray  # (3,) metres, base frame, after the step
     tool_position: np.ndarray  # (3,) Meta-World's tcp_center after the step, metres
     success: bool  # info["success"] of this step
@@ -141,10 +171,9 @@ def run_expert(episode: MetaWorldEpisode, config: RecordConfig) -> ExpertStream:
     initial = MuJoCoState.capture(data)
     steps: list[ExpertStep] = []
     success_step: int | None = None
-    while len(steps) < config.step_limit:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the policies warn whenever a response is clipped
-            action = np.asarray(policy.get_action(episode.last_obs), dtype=np.float64)
+
+    def take(action: np.ndarray) -> None:
+        nonlocal success_step
         info = episode.step(action)
         succeeded = bool(info["success"])
         steps.append(
@@ -152,6 +181,7 @@ def run_expert(episode: MetaWorldEpisode, config: RecordConfig) -> ExpertStream:
                 action=action.copy(),
                 joint_velocities=episode.joint_velocities(),
                 gripper_open=bool(action[3] <= 0.0),  # Meta-World: a positive effort closes
+                finger_opening=episode.gripper_opening(),
                 mocap_position=data.mocap_pos[0].copy(),
                 tool_position=episode.tool_position(),
                 success=succeeded,
@@ -160,9 +190,64 @@ def run_expert(episode: MetaWorldEpisode, config: RecordConfig) -> ExpertStream:
         )
         if succeeded and success_step is None:
             success_step = len(steps)
-        if success_step is not None and len(steps) >= success_step + config.steps_after_success:
-            break
+
+    def finished() -> bool:
+        return len(steps) >= config.step_limit or (
+            success_step is not None and len(steps) >= success_step + config.steps_after_success
+        )
+
+    target = expert_target(policy, episode.last_obs)
+    paused_at = data.mocap_pos[0].copy()
+    while not finished():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the policies warn whenever a response is clipped
+            action = np.asarray(policy.get_action(episode.last_obs), dtype=np.float64)
+        take(action)
+        if not config.pause_at_subgoals or finished():
+            continue
+        previous, target = target, expert_target(policy, episode.last_obs)
+        if previous is None or target is None:
+            continue
+        travelled = np.linalg.norm(data.mocap_pos[0] - paused_at)
+        if np.linalg.norm(target - previous) > SUBGOAL_JUMP and travelled > SUBGOAL_TRAVEL:
+            hold_still(take, finished, steps, action[3], config.keyframes)
+            target = expert_target(policy, episode.last_obs)
+            paused_at = data.mocap_pos[0].copy()
     return ExpertStream(episode.task.name, episode.seed, initial, tuple(steps), success_step)
+
+
+def expert_target(policy: object, observation: np.ndarray) -> np.ndarray | None:
+    """The point the scripted ``policy`` is driving the hand toward now (its ``_desired_pos``),
+    or None for a policy written without one (reach and drawer-open: one sub-goal each)."""
+    parse, desired = getattr(policy, "_parse_obs", None), getattr(policy, "_desired_pos", None)
+    if parse is None or desired is None:
+        return None
+    # a copy: some policies shift the parsed arrays in place, and they are views of the input
+    return np.asarray(desired(parse(np.array(observation, dtype=np.float64))), dtype=np.float64)
+
+
+def hold_still(
+    take: Callable[[np.ndarray], None],
+    finished: Callable[[], bool],
+    steps: list[ExpertStep],
+    effort: float,
+    keyframes: KeyframeConfig,
+) -> None:
+    """Hold the mocap where it is (fingers at ``effort``) until the arm is still by the stop
+    rule's threshold and the fingers have settled (a grasp the expert began on its way down
+    closes here, at the sub-goal, before it lifts), ``PAUSE_STEPS`` steps, or the end of the
+    demonstration. One stop, one keyframe: the stop buffer keeps the expert's next few, still
+    slow steps from making a second."""
+    for _ in range(PAUSE_STEPS):
+        if finished():
+            return
+        take(np.array([0.0, 0.0, 0.0, effort]))
+        still = np.all(np.abs(steps[-1].joint_velocities) <= keyframes.velocity_threshold)
+        fingers = len(steps) < 2 or (
+            abs(steps[-1].finger_opening - steps[-2].finger_opening) < FINGERS_SETTLED
+        )
+        if still and fingers:
+            return
 
 
 def keyframe_steps(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> tuple[int, ...]:
@@ -174,8 +259,38 @@ def keyframe_steps(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> 
     if not stream.steps:
         return ()
     velocities = np.array([s.joint_velocities for s in stream.steps])  # (T, 7) rad/s
-    gripper = np.array([s.gripper_open for s in stream.steps])  # (T,)
+    gripper = settled_gripper_states(stream)  # (T,)
     return tuple(int(i) + 1 for i in extract_keyframes(velocities, gripper, config))
+
+
+def settled_gripper_states(stream: ExpertStream) -> np.ndarray:
+    """(T,) bool, open: the expert's command, taking effect at the step the fingers have settled.
+
+    Meta-World's experts close the fingers while the hand is still on its way down (peg-insert-
+    side 7 cm above the peg); the fingers finish closing at the grasp. A keyframe at the command
+    would close the gripper of a replay 7 cm above the peg. So a changed command counts from
+    the first step whose finger opening moved less than ``FINGERS_SETTLED`` (after the change):
+    the pose where the grasp or release happened. The first step's command is the initial
+    state (experts that press with closed fingers close them at once)."""
+    states = np.empty(len(stream.steps), dtype=bool)
+    if not stream.steps:
+        return states
+    state = stream.steps[0].gripper_open
+    pending_since: int | None = None  # the step the command last changed, while not in effect
+    fingers_moved = False
+    for t, step in enumerate(stream.steps):
+        if step.gripper_open == state:
+            pending_since, fingers_moved = None, False
+        else:
+            if pending_since is None:
+                pending_since, fingers_moved = t, False
+            moved = abs(step.finger_opening - stream.steps[t - 1].finger_opening) if t else 0.0
+            if moved >= FINGERS_SETTLED:
+                fingers_moved = True
+            elif fingers_moved or t - pending_since >= FINGERS_SETTLE_STEPS:
+                state = step.gripper_open  # settled, or blocked from the start
+        states[t] = state
+    return states
 
 
 def hand_orientation(state: MuJoCoState) -> np.ndarray:
@@ -206,14 +321,15 @@ def demonstration_from_stream(
     frames = tuple(
         render_state(episode, state, segmentation=config.segmentation) for state in states
     )
+    gripper = settled_gripper_states(stream)
     actions = tuple(
         KeyframeAction(
             position=step.mocap_position,
             quaternion=hand_orientation(step.state),
-            gripper_open=step.gripper_open,
+            gripper_open=bool(gripper[k - 1]),
             ignore_collisions=True,  # see the module docstring
         )
-        for step in by_step
+        for k, step in zip(steps, by_step, strict=True)
     )
     logger.debug("%s seed %d: keyframes at steps %s", stream.task, stream.seed, steps)
     return MetaWorldDemonstration(
