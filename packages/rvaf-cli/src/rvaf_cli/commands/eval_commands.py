@@ -90,15 +90,8 @@ def eval_command(
     runs = 4 if runs is None else runs
     from rvaf_cli.errors import refused
     from rvaf_model.checkpoint.files import CheckpointError
-    from rvaf_model.checkpoint.training_state import training_cameras
     from rvaf_model.encoders.sam2_weights import Sam2WeightsError
     from rvaf_model.policy import RVAFPolicy
-    from rvaf_model.training.loop import (
-        TrainingError,
-        check_device,
-        check_output_directory,
-        resolve_device,
-    )
     from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
     from rvaf_sim.evaluation import EvalConfig, evaluate
     from rvaf_sim.tasks.registry import UnknownTaskError, get_task
@@ -118,11 +111,7 @@ def eval_command(
         )
     except (UnknownTaskError, ValueError) as error:
         fail(str(error))
-    with refused(TrainingError):
-        device = resolve_device(check_device(device))
-        check_output_directory(out)
-    with refused(CheckpointError):
-        cameras = training_cameras(checkpoint)
+    device, cameras = _device_and_cameras(device, out, checkpoint)
     if cameras is not None:  # render exactly the cameras the model was trained on
         try:
             rig = CameraRigConfig(cameras=cameras)
@@ -148,6 +137,28 @@ def eval_command(
         typer.echo(f"predictions: {out / 'predictions'} (rvaf view {out})")
 
 
+def _device_and_cameras(
+    device: str, out: Path, checkpoint: Path
+) -> tuple[str, tuple[str, ...] | None]:
+    """The device to run on and the cameras the checkpoint was trained on (None: not recorded);
+    refuses a bad device, an output directory that cannot be written, a broken checkpoint."""
+    from rvaf_cli.errors import refused
+    from rvaf_model.checkpoint.files import CheckpointError
+    from rvaf_model.checkpoint.training_state import training_cameras
+    from rvaf_model.training.loop import (
+        TrainingError,
+        check_device,
+        check_output_directory,
+        resolve_device,
+    )
+
+    with refused(TrainingError):
+        resolved = resolve_device(check_device(device))
+        check_output_directory(out)
+    with refused(CheckpointError):
+        return resolved, training_cameras(checkpoint)
+
+
 def _eval_metaworld(
     checkpoint: Path,
     tasks: list[str],
@@ -164,15 +175,8 @@ def _eval_metaworld(
     from rvaf_cli.errors import refused
     from rvaf_cli.workflows.metaworld_suite import MetaWorldSuiteError, evaluate_metaworld_policy
     from rvaf_model.checkpoint.files import CheckpointError
-    from rvaf_model.checkpoint.training_state import training_cameras
     from rvaf_model.encoders.sam2_weights import Sam2WeightsError
     from rvaf_model.policy import RVAFPolicy
-    from rvaf_model.training.loop import (
-        TrainingError,
-        check_device,
-        check_output_directory,
-        resolve_device,
-    )
     from rvaf_sim.metaworld.suite import UnknownMetaWorldTaskError, chosen_metaworld_tasks
 
     unsupported = [
@@ -194,11 +198,7 @@ def _eval_metaworld(
         chosen_split = evaluation_split(split)
     except UnknownMetaWorldTaskError as error:
         fail(str(error))
-    with refused(TrainingError):
-        device = resolve_device(check_device(device))
-        check_output_directory(out)
-    with refused(CheckpointError):
-        cameras = training_cameras(checkpoint)
+    device, cameras = _device_and_cameras(device, out, checkpoint)
     with refused(CheckpointError, Sam2WeightsError):
         policy = RVAFPolicy.from_checkpoint(
             checkpoint, device=device, encoder_weights=encoder_weights

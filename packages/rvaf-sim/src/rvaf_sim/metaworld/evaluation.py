@@ -40,7 +40,10 @@ from rvaf_sim.metaworld.suite import DIFFICULTIES, metaworld_task
 # mean of the top-5 of evaluations every 200 epochs over 3 seeds (an optimistic protocol).
 DP3_BY_GROUP = {"easy": 90.9, "medium": 61.6, "hard": 31.7, "very_hard": 49.0}
 DIFFUSION_POLICY_BY_GROUP = {"easy": 83.6, "medium": 31.1, "hard": 9.0, "very_hard": 26.6}
-DEFAULT_MAX_KEYFRAMES = 12  # the longest MT10 demonstration has 8 keyframes (rvaf collect)
+# Policy calls per episode: as many as the rvaf suite allows. MT10's demonstrations have 1 to 34
+# keyframes (peg-insert-side's median 11, with the recorder's pauses), and Meta-World's 500
+# environment steps usually end an episode first.
+DEFAULT_MAX_KEYFRAMES = 25
 
 
 @dataclass(frozen=True)
