@@ -17,13 +17,12 @@ from rvaf_robot.bridge.session import BridgeConfig, free_loopback_endpoint, open
 from rvaf_sim.metaworld import runner
 from rvaf_sim.metaworld.demonstrations import RecordConfig, record_demonstration
 from rvaf_sim.metaworld.evaluation import (
-    DP3_BY_GROUP,
     MetaWorldEpisodeRecord,
     MetaWorldEvalConfig,
     MetaWorldReport,
     evaluate_metaworld,
 )
-from rvaf_sim.metaworld.suite import metaworld_task
+from rvaf_sim.metaworld.suite import DP3_BY_GROUP, metaworld_task
 
 SIZE = 32
 HAND_DOWN = np.array([0.0, 0.5**0.5, 0.0, 0.5**0.5])

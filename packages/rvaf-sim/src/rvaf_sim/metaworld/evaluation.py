@@ -34,12 +34,13 @@ from rvaf_core.seeds import EvalSplit, check_eval_split, episode_seed
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.metaworld.environment import DEFAULT_CAMERAS, IMAGE_SIZE
 from rvaf_sim.metaworld.execution import run_keyframe_episode
-from rvaf_sim.metaworld.suite import DIFFICULTIES, metaworld_task
+from rvaf_sim.metaworld.suite import (
+    DIFFICULTIES,
+    DIFFUSION_POLICY_BY_GROUP,
+    DP3_BY_GROUP,
+    metaworld_task,
+)
 
-# DP3 (arXiv 2403.03954, Table I): success % by difficulty group, 10 demonstrations per task,
-# mean of the top-5 of evaluations every 200 epochs over 3 seeds (an optimistic protocol).
-DP3_BY_GROUP = {"easy": 90.9, "medium": 61.6, "hard": 31.7, "very_hard": 49.0}
-DIFFUSION_POLICY_BY_GROUP = {"easy": 83.6, "medium": 31.1, "hard": 9.0, "very_hard": 26.6}
 # Policy calls per episode: as many as the rvaf suite allows. MT10's demonstrations have 1 to 34
 # keyframes (peg-insert-side's median 11, with the recorder's pauses), and Meta-World's 500
 # environment steps usually end an episode first.

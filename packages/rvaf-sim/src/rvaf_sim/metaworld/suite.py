@@ -91,6 +91,13 @@ MT10: tuple[str, ...] = (
 )
 
 
+# DP3 (arXiv 2403.03954, Table I): success % by difficulty group, 10 demonstrations per task,
+# 3 seeds, the mean of the top 5 of evaluations every 200 epochs on 20 episodes (an optimistic
+# protocol); Diffusion Policy as DP3 ran it.
+DP3_BY_GROUP = {"easy": 90.9, "medium": 61.6, "hard": 31.7, "very_hard": 49.0}
+DIFFUSION_POLICY_BY_GROUP = {"easy": 83.6, "medium": 31.1, "hard": 9.0, "very_hard": 26.6}
+
+
 @dataclass(frozen=True)
 class MetaWorldTask:
     name: str  # Meta-World's name without "-v3"
