@@ -224,16 +224,28 @@ def test_without_the_pauses_the_stop_rule_misses_the_button_presss_approach():
     assert len(plain.stream.steps) < len(paused.stream.steps)  # the pauses are real steps
 
 
-def test_a_grasp_takes_effect_where_the_fingers_closed_on_the_object():
+def test_a_grasp_takes_effect_where_the_hand_stopped_at_the_object():
     demo = record_demonstration("pick-place", TRAIN_SEEDS[0], CONFIG)
     states = settled_gripper_states(demo.stream)
     commands = np.array([s.gripper_open for s in demo.stream.steps])
     closed_command = int(np.argmin(commands))  # the expert's first close command
     closed_state = int(np.argmin(states))
     assert not commands[closed_command]
-    assert closed_state > closed_command  # later: once the fingers stopped moving
-    openings = np.array([s.finger_opening for s in demo.stream.steps])
-    assert openings[closed_state] < openings[closed_command] - 0.03  # they did close
+    assert closed_state > closed_command  # later: the expert was still on its way down
+    step = demo.stream.steps[closed_state]
+    still = np.all(np.abs(step.joint_velocities) <= KEYFRAMES.velocity_threshold)
+    previous = demo.stream.steps[closed_state - 1].finger_opening
+    assert still or abs(step.finger_opening - previous) < 0.001
     first_closed = next(a for a in demo.keyframe_actions if not a.gripper_open)
     # the grasp keyframe is low, at the object, not where the close command was given
-    assert first_closed.position[2] < demo.stream.steps[closed_command].mocap_position[2]
+    assert first_closed.position[2] < demo.stream.steps[closed_command].mocap_position[2] - 0.005
+
+
+def test_no_two_consecutive_keyframes_repeat_one_action():
+    # a pause while the fingers close makes the stop rule fire once per buffer; the repeats are
+    # merged (rvaf_core.keyframe_merging), as by every recorder of this project
+    for task in ("pick-place", "peg-insert-side", "push"):
+        demo = record_demonstration(task, TRAIN_SEEDS[1], CONFIG)
+        for a, b in zip(demo.keyframe_actions, demo.keyframe_actions[1:], strict=False):
+            same_gripper = a.gripper_open == b.gripper_open
+            assert not (same_gripper and np.linalg.norm(a.position - b.position) <= 0.005), task

@@ -12,7 +12,6 @@ a policy's answers). Prints a table and the mean over tasks; ``--json FILE`` wri
 from __future__ import annotations
 
 import argparse
-import json
 from collections import defaultdict
 from pathlib import Path
 

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvaf_core.geometry import quat_wxyz_to_xyzw
+from rvaf_core.keyframe_merging import merge_repeated_keyframes
 from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.metaworld.environment import (
@@ -259,19 +260,29 @@ def keyframe_steps(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> 
     if not stream.steps:
         return ()
     velocities = np.array([s.joint_velocities for s in stream.steps])  # (T, 7) rad/s
-    gripper = settled_gripper_states(stream)  # (T,)
-    return tuple(int(i) + 1 for i in extract_keyframes(velocities, gripper, config))
+    gripper = settled_gripper_states(stream, config)  # (T,)
+    found = extract_keyframes(velocities, gripper, config)
+    # As every recorder of this project: a run of keyframes that repeat one action (a pause at
+    # a sub-goal while the fingers close makes one stop per buffer) keeps only its last, or the
+    # policy learns "at X, go to X" and repeats it at test time.
+    positions = np.array([s.mocap_position for s in stream.steps])  # (T, 3) metres
+    quaternions = np.array([hand_orientation(s.state) for s in stream.steps])  # (T, 4)
+    merged = merge_repeated_keyframes(found, positions, quaternions, gripper)
+    return tuple(int(i) + 1 for i in merged)
 
 
-def settled_gripper_states(stream: ExpertStream) -> np.ndarray:
+def settled_gripper_states(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> np.ndarray:
     """(T,) bool, open: the expert's command, taking effect at the step the fingers have settled.
 
     Meta-World's experts close the fingers while the hand is still on its way down (peg-insert-
     side 7 cm above the peg); the fingers finish closing at the grasp. A keyframe at the command
     would close the gripper of a replay 7 cm above the peg. So a changed command counts from
     the first step whose finger opening moved less than ``FINGERS_SETTLED`` (after the change):
-    the pose where the grasp or release happened. The first step's command is the initial
-    state (experts that press with closed fingers close them at once)."""
+    the pose where the grasp or release happened, or from the first step the arm is still (by
+    ``config``'s threshold; the recorder's pause at the sub-goal), whichever comes first: the
+    grasp keyframe is then the pose where the hand stopped to close, as in RLBench's
+    demonstrations. The first step's command is the initial state (experts that press with
+    closed fingers close them at once)."""
     states = np.empty(len(stream.steps), dtype=bool)
     if not stream.steps:
         return states
@@ -285,10 +296,13 @@ def settled_gripper_states(stream: ExpertStream) -> np.ndarray:
             if pending_since is None:
                 pending_since, fingers_moved = t, False
             moved = abs(step.finger_opening - stream.steps[t - 1].finger_opening) if t else 0.0
+            still = bool(np.all(np.abs(step.joint_velocities) <= config.velocity_threshold))
             if moved >= FINGERS_SETTLED:
                 fingers_moved = True
-            elif fingers_moved or t - pending_since >= FINGERS_SETTLE_STEPS:
-                state = step.gripper_open  # settled, or blocked from the start
+            if still or (moved < FINGERS_SETTLED and fingers_moved):
+                state = step.gripper_open  # the hand stopped, or the fingers settled
+            elif t - pending_since >= FINGERS_SETTLE_STEPS:
+                state = step.gripper_open  # fingers that never moved (blocked from the start)
         states[t] = state
     return states
 
@@ -321,7 +335,7 @@ def demonstration_from_stream(
     frames = tuple(
         render_state(episode, state, segmentation=config.segmentation) for state in states
     )
-    gripper = settled_gripper_states(stream)
+    gripper = settled_gripper_states(stream, config.keyframes)
     actions = tuple(
         KeyframeAction(
             position=step.mocap_position,
