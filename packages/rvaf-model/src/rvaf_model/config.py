@@ -311,7 +311,9 @@ def suite() -> RVAFConfig:
 
 
 def tiny() -> RVAFConfig:
-    """For tests: seconds per step on a CPU."""
+    """For tests and trying things: seconds per step on a CPU. Its text tokens hold the rvaf
+    suite's longest instruction (push_buttons: up to 19 tokens), as the suite preset's do:
+    training refuses an instruction the encoder would cut."""
     return RVAFConfig(
         image_size=32,
         patch_size=8,
@@ -320,7 +322,7 @@ def tiny() -> RVAFConfig:
         intra_depth=1,
         inter_depth=1,
         max_points=4000,
-        text_tokens=8,
+        text_tokens=24,
         grid_resolution=12,
         batch_size=2,
         steps=20,
