@@ -176,6 +176,43 @@ def test_dataset_episode_round_trips_through_an_rrd(dataset: Path, tmp_path: Pat
     assert [t.total_seconds() for t, _ in times] == [0.0, 0.5, 1.0]  # since the first frame
 
 
+def test_dataset_layout_frames_the_scene_cube(dataset: Path, tmp_path: Path) -> None:
+    """The saved recording carries the layout: a 3D view looking at the scene cube's centre
+    (not at the far floor the fused cloud reaches), and one image view per camera and kind."""
+    from rvaf_cli.viewer.dataset_layout import EYE_DISTANCE, scene_eye
+
+    out = tmp_path / "layout.rrd"
+    assert run_in_process("view", dataset, "--save", out).code == 0
+    reader = RrdReader(out)
+    [blueprint] = reader.blueprints()
+    eyes, origins = [], []
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch()
+        if "EyeControls3D:look_target" in batch.schema.names:
+            eyes.append(
+                [
+                    batch.column(f"EyeControls3D:{name}").to_pylist()[0][0]
+                    for name in ("look_target", "position")
+                ]
+            )
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins += [o[0] for o in batch.column("ViewBlueprint:space_origin").to_pylist()]
+    bounds = Dataset(dataset).scene_bounds
+    [(target, position)] = eyes
+    np.testing.assert_allclose(target, (bounds[:3] + bounds[3:]) / 2, atol=1e-6)
+    diagonal = np.linalg.norm(bounds[3:] - bounds[:3])
+    np.testing.assert_allclose(
+        np.linalg.norm(np.subtract(position, target)), EYE_DISTANCE * diagonal, rtol=1e-5
+    )
+    for name in ("top", "side"):
+        for kind in ("rgb", "depth"):
+            assert f"world/cameras/{name}/{kind}" in {o.lstrip("/") for o in origins}, origins
+    with pytest.raises(ValueError, match="max > min"):
+        scene_eye(np.array([0.0, 0.0, 0.0, 1.0, -1.0, 1.0]))
+    with pytest.raises(ValueError, match="6 finite"):
+        scene_eye(np.array([0.0, 0.0, np.nan, 1.0, 1.0, 1.0]))
+
+
 @pytest.fixture(scope="module")
 def evaluation(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An evaluation directory as ``rvaf eval`` writes it: one success, one failure."""

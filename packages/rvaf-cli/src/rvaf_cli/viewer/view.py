@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from rvaf_cli.viewer.dataset_layout import dataset_blueprint
 from rvaf_cli.viewer.dataset_logging import LoggedEpisode, log_dataset_episode, select_episode
 from rvaf_cli.viewer.evaluation_logging import LoggedEvaluation, log_evaluation, select_episodes
 from rvaf_cli.viewer.evaluation_predictions import episode_predictions
@@ -49,6 +50,7 @@ def view(
         chosen_task, index = select_episode(dataset, task, episode)
         loaded = dataset.load_episode(chosen_task, index)  # checked before anything is written
         with open_recording(sink, name=f"{source.path.name}: {chosen_task} {index}") as recording:
+            recording.stream.send_blueprint(dataset_blueprint(loaded.cameras, dataset.scene_bounds))
             logged = log_dataset_episode(recording.stream, loaded, dataset.scene_bounds)
             if while_open is not None:
                 while_open(recording)
