@@ -178,14 +178,15 @@ def test_dataset_episode_round_trips_through_an_rrd(dataset: Path, tmp_path: Pat
 
 def test_dataset_layout_frames_the_scene_cube(dataset: Path, tmp_path: Path) -> None:
     """The saved recording carries the layout: a 3D view looking at the scene cube's centre
-    (not at the far floor the fused cloud reaches), and one image view per camera and kind."""
-    from rvaf_cli.viewer.dataset_layout import EYE_DISTANCE, scene_eye
+    (not at the far floor the fused cloud reaches) without the depth images drawn as points
+    over the cloud, and one image view per camera and kind."""
+    from rvaf_cli.viewer.dataset_layout import EYE_DISTANCE
 
     out = tmp_path / "layout.rrd"
     assert run_in_process("view", dataset, "--save", out).code == 0
     reader = RrdReader(out)
     [blueprint] = reader.blueprints()
-    eyes, origins = [], []
+    eyes, origins, queries = [], [], []
     for chunk in reader.stream(store=blueprint):
         batch = chunk.to_record_batch()
         if "EyeControls3D:look_target" in batch.schema.names:
@@ -195,6 +196,8 @@ def test_dataset_layout_frames_the_scene_cube(dataset: Path, tmp_path: Path) -> 
                     for name in ("look_target", "position")
                 ]
             )
+        if "ViewContents:query" in batch.schema.names:
+            queries += batch.column("ViewContents:query").to_pylist()
         if "ViewBlueprint:space_origin" in batch.schema.names:
             origins += [o[0] for o in batch.column("ViewBlueprint:space_origin").to_pylist()]
     bounds = Dataset(dataset).scene_bounds
@@ -207,10 +210,8 @@ def test_dataset_layout_frames_the_scene_cube(dataset: Path, tmp_path: Path) -> 
     for name in ("top", "side"):
         for kind in ("rgb", "depth"):
             assert f"world/cameras/{name}/{kind}" in {o.lstrip("/") for o in origins}, origins
-    with pytest.raises(ValueError, match="max > min"):
-        scene_eye(np.array([0.0, 0.0, 0.0, 1.0, -1.0, 1.0]))
-    with pytest.raises(ValueError, match="6 finite"):
-        scene_eye(np.array([0.0, 0.0, np.nan, 1.0, 1.0, 1.0]))
+    [scene_query] = [q for q in queries if "+ /world/**" in q]
+    assert {f"- /world/cameras/{name}/depth" for name in ("top", "side")} <= set(scene_query)
 
 
 @pytest.fixture(scope="module")

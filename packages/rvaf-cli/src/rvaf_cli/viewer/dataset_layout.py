@@ -25,13 +25,10 @@ EYE_DISTANCE = 0.9  # in cube diagonals
 
 def scene_eye(scene_bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(eye position, look target) in metres for a cube ``scene_bounds`` (6,) =
-    (x_min, y_min, z_min, x_max, y_max, z_max)."""
+    (x_min, y_min, z_min, x_max, y_max, z_max), as a dataset holds them (``rvaf_core``'s
+    dataset format refuses bounds that are not 6 finite numbers with max > min)."""
     bounds = np.asarray(scene_bounds, dtype=np.float64)
-    if bounds.shape != (6,) or not np.all(np.isfinite(bounds)):
-        raise ValueError(f"scene bounds must be 6 finite numbers, got {scene_bounds!r}")
     low, high = bounds[:3], bounds[3:]
-    if np.any(high <= low):
-        raise ValueError(f"scene bounds need max > min on every axis, got {bounds.tolist()}")
     centre = (low + high) / 2.0
     direction = EYE_DIRECTION / np.linalg.norm(EYE_DIRECTION)
     return centre + direction * EYE_DISTANCE * float(np.linalg.norm(high - low)), centre
