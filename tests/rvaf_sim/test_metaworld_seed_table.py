@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from rvaf_sim.metaworld.fixed_points import failure_counts, has_fixed_point
 from rvaf_sim.metaworld.seed_table import SeedTableError, load_results, main, seed_table
 
 
@@ -58,3 +59,32 @@ def test_the_command_reads_eval_directories_and_names_a_bad_one(tmp_path, capsys
     assert "broken.json: not a Meta-World results.json" in capsys.readouterr().err
     with pytest.raises(SeedTableError):
         load_results(tmp_path / "missing")
+
+
+def episode(success, positions):
+    return {"success": success, "keyframes": [{"position": p} for p in positions]}
+
+
+def test_a_fixed_point_is_four_keyframes_within_a_centimetre_in_a_row():
+    still = [[0.0, 0.6, 0.1]] * 3 + [[0.005, 0.6, 0.1]]
+    assert has_fixed_point(still)
+    assert not has_fixed_point(still[:3])  # three are not enough
+    # 1 cm steps drift away from the run's first point: the third is 2 cm from it
+    assert not has_fixed_point([[0.01 * i, 0.6, 0.1] for i in range(6)])
+    assert has_fixed_point([[0.3, 0.6, 0.1], *still, [0.0, 0.7, 0.3]])  # anywhere in the episode
+    assert not has_fixed_point([])
+    with pytest.raises(ValueError, match="radius must be"):
+        has_fixed_point(still, radius=0)
+
+
+def test_the_table_counts_failures_and_fixed_points_per_seed_when_episodes_are_recorded():
+    stuck = [[0.0, 0.6, 0.1]] * 5
+    moving = [[0.1 * i, 0.6, 0.1] for i in range(5)]
+    with_episodes = [
+        {**SEEDS[0], "episodes": [episode(False, stuck), episode(False, moving)]},
+        {**SEEDS[1], "episodes": [episode(True, stuck), episode(False, stuck)]},
+    ]
+    assert failure_counts(with_episodes[0]["episodes"]) == (2, 1)
+    table = seed_table(with_episodes, ["seed0", "seed1"])
+    assert "keyframes within 1 cm) | | 2 (1) | 1 (1) | 3 (2) |" in table
+    assert "fixed point" not in seed_table(SEEDS, ["seed0", "seed1"])  # no episodes recorded

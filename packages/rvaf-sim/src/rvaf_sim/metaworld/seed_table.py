@@ -6,7 +6,9 @@ group, beside DP3's and Diffusion Policy's group figures.
 
 A group's rate on one seed is the mean of its tasks' rates (as ``results.json`` has it); the
 table's group cell is the mean and spread of that over seeds. The standard deviation is the
-population one (``ddof = 0``), as ``rvaf ablate``'s tables. Needs nothing of Meta-World.
+population one (``ddof = 0``), as ``rvaf ablate``'s tables. Where the results record their
+episodes, a row counts each seed's failed episodes and how many of them end in a fixed point
+(``rvaf_sim.metaworld.fixed_points``). Needs nothing of Meta-World.
 """
 
 from __future__ import annotations
@@ -20,6 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from rvaf_core.atomic_files import write_bytes_atomic
+from rvaf_sim.metaworld.fixed_points import (
+    FIXED_POINT_RADIUS_M,
+    FIXED_POINT_REPEATS,
+    failure_counts,
+)
 from rvaf_sim.metaworld.suite import (
     DIFFICULTIES,
     DIFFUSION_POLICY_BY_GROUP,
@@ -77,6 +84,16 @@ def seed_table(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str:
     per_seed = " | ".join(f"{100 * r:.1f}" for r in overall)
     lines += [
         f"| **mean over {len(tasks)} tasks** | | {per_seed} | **{_cell(overall)}** |",
+    ]
+    if all("episodes" in r for r in results):
+        counts = [failure_counts(r["episodes"]) for r in results]
+        cells = " | ".join(f"{failed} ({stuck})" for failed, stuck in counts)
+        total = tuple(sum(c[i] for c in counts) for i in range(2))
+        lines.append(
+            f"| failed episodes (ending in a fixed point: {FIXED_POINT_REPEATS}+ keyframes "
+            f"within {100 * FIXED_POINT_RADIUS_M:g} cm) | | {cells} | {total[0]} ({total[1]}) |"
+        )
+    lines += [
         "",
         "| group | tasks here | mean ± std over seeds | DP3 (all its tasks) | Diffusion Policy |",
         "|---|---:|---:|---:|---:|",
