@@ -241,11 +241,30 @@ def test_a_grasp_takes_effect_where_the_hand_stopped_at_the_object():
     assert first_closed.position[2] < demo.stream.steps[closed_command].mocap_position[2] - 0.005
 
 
+def repeats(demo, tolerance):
+    """Consecutive keyframe pairs with one gripper state within ``tolerance`` metres."""
+    pairs = zip(demo.keyframe_actions, demo.keyframe_actions[1:], strict=False)
+    return sum(
+        a.gripper_open == b.gripper_open and np.linalg.norm(a.position - b.position) <= tolerance
+        for a, b in pairs
+    )
+
+
 def test_no_two_consecutive_keyframes_repeat_one_action():
     # a pause while the fingers close makes the stop rule fire once per buffer; the repeats are
     # merged (rvaf_core.keyframe_merging), as by every recorder of this project
     for task in ("pick-place", "peg-insert-side", "push"):
-        demo = record_demonstration(task, TRAIN_SEEDS[1], CONFIG)
-        for a, b in zip(demo.keyframe_actions, demo.keyframe_actions[1:], strict=False):
-            same_gripper = a.gripper_open == b.gripper_open
-            assert not (same_gripper and np.linalg.norm(a.position - b.position) <= 0.005), task
+        assert repeats(record_demonstration(task, TRAIN_SEEDS[1], CONFIG), 0.005) == 0, task
+
+
+def test_a_wider_merge_tolerance_merges_the_creep_at_a_grasp():
+    # peg-insert-side's expert creeps about 1 cm per stop while its fingers close on the peg
+    default = record_demonstration("peg-insert-side", TRAIN_SEEDS[2], CONFIG)
+    wide = record_demonstration(
+        "peg-insert-side", TRAIN_SEEDS[2], RecordConfig(image_size=SIZE, merge_tolerance=0.02)
+    )
+    assert repeats(default, 0.02) > 0
+    assert repeats(wide, 0.02) == 0
+    assert len(wide.keyframe_actions) < len(default.keyframe_actions)
+    with pytest.raises(ValueError, match="merge_tolerance"):
+        RecordConfig(merge_tolerance=-0.01)

@@ -78,6 +78,7 @@ def metaworld_writer(
             "step_limit": config.step_limit,
             "segmentation": config.segmentation,
             "pause_at_subgoals": config.pause_at_subgoals,
+            "merge_tolerance": config.merge_tolerance,
             "seed_offset": seed_offset,
         },
     )

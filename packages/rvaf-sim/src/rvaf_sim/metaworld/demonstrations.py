@@ -84,6 +84,9 @@ FINGERS_SETTLE_STEPS = 20  # a command the fingers never move for takes effect a
 # sub-goal reached: window-open's target switches after its first step (metres).
 SUBGOAL_TRAVEL = 0.02
 PAUSE_STEPS = 40  # environment steps (0.5 s) the arm is held at most at a sub-goal
+# Consecutive keyframes with one gripper state closer than this (metres) are one action: the
+# run keeps its last (``rvaf_core.keyframe_merging``; the rvaf suite's recorders use 5 mm).
+MERGE_TOLERANCE = 0.005
 
 
 @dataclass(frozen=True)
@@ -97,8 +100,11 @@ class RecordConfig:
     step_limit: int = EPISODE_STEPS  # environment steps; Meta-World's episode is 500
     segmentation: bool = True  # store body-id segmentation with the frames (optional data)
     pause_at_subgoals: bool = True  # hold the arm still at the expert's sub-goals (above)
+    merge_tolerance: float = MERGE_TOLERANCE  # metres, repeated keyframes (above)
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.merge_tolerance < 0.1:
+            raise ValueError(f"merge_tolerance must be in [0, 0.1) m, got {self.merge_tolerance}")
         if isinstance(self.cameras, str) or not self.cameras:
             raise ValueError(f"cameras must be one or more camera names, got {self.cameras!r}")
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -251,8 +257,13 @@ def hold_still(
             return
 
 
-def keyframe_steps(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> tuple[int, ...]:
-    """The environment steps (1-based) that are keyframes of ``stream``.
+def keyframe_steps(
+    stream: ExpertStream,
+    config: KeyframeConfig = KEYFRAMES,
+    merge_tolerance: float = MERGE_TOLERANCE,
+) -> tuple[int, ...]:
+    """The environment steps (1-based) that are keyframes of ``stream``; consecutive ones with
+    one gripper state within ``merge_tolerance`` metres of each other keep only the last.
 
     The rule sees the steps' states only, not the state before step 1: that is the stream the
     probe measured ``KEYFRAMES`` on (an arm at rest at reset would also start the stop buffer
@@ -267,7 +278,9 @@ def keyframe_steps(stream: ExpertStream, config: KeyframeConfig = KEYFRAMES) -> 
     # policy learns "at X, go to X" and repeats it at test time.
     positions = np.array([s.mocap_position for s in stream.steps])  # (T, 3) metres
     quaternions = np.array([hand_orientation(s.state) for s in stream.steps])  # (T, 4)
-    merged = merge_repeated_keyframes(found, positions, quaternions, gripper)
+    merged = merge_repeated_keyframes(
+        found, positions, quaternions, gripper, position_tolerance=merge_tolerance
+    )
     return tuple(int(i) + 1 for i in merged)
 
 
@@ -329,7 +342,7 @@ def demonstration_from_stream(
     instruction = episode.task.instruction
     if not stream.success:
         return MetaWorldDemonstration(stream, instruction)
-    steps = keyframe_steps(stream, config.keyframes)
+    steps = keyframe_steps(stream, config.keyframes, config.merge_tolerance)
     by_step = [stream.steps[k - 1] for k in steps]
     states = [stream.initial, *(s.state for s in by_step)]
     frames = tuple(

@@ -20,6 +20,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict
+from typing import Any
 
 from rvaf_core.dataset import DatasetError
 from rvaf_sim.metaworld.suite import UnknownMetaWorldTaskError, chosen_metaworld_tasks
@@ -36,6 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     collect.add_argument("--out", required=True)
     collect.add_argument("--seed", type=int, default=0, help="offset of the training seeds")
     collect.add_argument("--image-size", type=int, default=None)
+    collect.add_argument(
+        "--merge-tolerance", type=float, default=None, help="metres; RecordConfig's default"
+    )
     collect.add_argument("--no-progress", action="store_true")
     evaluate = commands.add_parser("evaluate", help="a served policy on unseen instances")
     evaluate.add_argument("tasks", nargs="+")
@@ -56,7 +60,12 @@ def _collect(args: argparse.Namespace) -> int:
     from rvaf_sim.metaworld.collection import collect_metaworld
     from rvaf_sim.metaworld.demonstrations import RecordConfig
 
-    config = RecordConfig() if args.image_size is None else RecordConfig(image_size=args.image_size)
+    settings: dict[str, Any] = {}
+    if args.image_size is not None:
+        settings["image_size"] = args.image_size
+    if args.merge_tolerance is not None:
+        settings["merge_tolerance"] = args.merge_tolerance
+    config = RecordConfig(**settings)
     report = collect_metaworld(
         chosen_metaworld_tasks(args.tasks),
         args.episodes,
