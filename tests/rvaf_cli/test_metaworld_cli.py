@@ -34,6 +34,24 @@ def test_collect_refuses_what_the_metaworld_suite_does_not_do(tmp_path, flags, n
     assert not list(tmp_path.iterdir())
 
 
+def test_the_merge_tolerance_reaches_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)
+    status = metaworld_suite.collect_metaworld_demos(
+        ["peg-insert-side"], 2, tmp_path, merge_tolerance=0.02
+    )
+    assert status == 0
+    assert commands[0][-2:] == ["--merge-tolerance", "0.02"]
+    metaworld_suite.collect_metaworld_demos(["reach"], 1, tmp_path)
+    assert "--merge-tolerance" not in commands[1]  # the recorder's default (5 mm)
+    result = rvaf(
+        "collect", "--tasks", "reach_target", "--out", tmp_path / "d", "--merge-tolerance", "0.02"
+    )
+    assert result.returncode != 0
+    assert "--merge-tolerance is for --suite metaworld" in result.stderr
+    assert not (tmp_path / "d").exists()
+
+
 def test_collect_names_an_unknown_metaworld_task_before_starting(tmp_path):
     result = rvaf(
         "collect", "--suite", "metaworld", "--tasks", "reach,pick-lift", "--out", tmp_path

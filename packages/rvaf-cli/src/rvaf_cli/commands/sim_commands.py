@@ -133,6 +133,15 @@ def collect_command(
             "in suites/metaworld's environment; --tasks takes names, mt10, a group or all).",
         ),
     ] = "rvaf",
+    merge_tolerance: Annotated[
+        float | None,
+        typer.Option(
+            "--merge-tolerance",
+            min=0.0,
+            help="Meta-World: consecutive keyframes with one gripper state closer than this "
+            "(metres) are merged to the last (default 0.005).",
+        ),
+    ] = None,
 ) -> None:
     """Record demonstrations into a dataset (resumable): scripted in simulation, or from the
     bridge with --robot."""
@@ -141,9 +150,14 @@ def collect_command(
 
         fail(f"--suite must be one of {', '.join(SUITES)}, got {suite!r}")
     if suite == "metaworld":
-        _collect_metaworld(tasks, episodes, out, seed, robot, cameras, video, workers)
+        _collect_metaworld(
+            tasks, episodes, out, seed, robot, cameras, video, workers, merge_tolerance
+        )
         return
     from rvaf_cli.errors import fail, refused
+
+    if merge_tolerance is not None:
+        fail("--merge-tolerance is for --suite metaworld; the rvaf suite's recorder merges at 5 mm")
     from rvaf_cli.output_checks import OutputPathError, check_dataset_output
     from rvaf_core.dataset import DatasetError
     from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
@@ -272,6 +286,7 @@ def _collect_metaworld(
     cameras: list[str] | None,
     video: bool,
     workers: int,
+    merge_tolerance: float | None,
 ) -> None:
     from rvaf_cli.errors import fail
     from rvaf_cli.workflows.metaworld_suite import MetaWorldSuiteError, collect_metaworld_demos
@@ -291,7 +306,9 @@ def _collect_metaworld(
         fail(f"--suite metaworld records its own four cameras in one process; drop {unsupported}")
     try:
         names = chosen_metaworld_tasks(split_names(tasks))
-        status = collect_metaworld_demos(names, episodes, out, seed=seed)
+        status = collect_metaworld_demos(
+            names, episodes, out, seed=seed, merge_tolerance=merge_tolerance
+        )
     except (UnknownMetaWorldTaskError, MetaWorldSuiteError) as error:
         fail(str(error))
     if status != 0:

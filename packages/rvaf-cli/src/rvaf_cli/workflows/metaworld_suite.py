@@ -68,13 +68,21 @@ def _run(command: Sequence[str]) -> int:
 
 
 def collect_metaworld_demos(
-    tasks: Sequence[str], episodes: int, out: Path, *, seed: int = 0, image_size: int | None = None
+    tasks: Sequence[str],
+    episodes: int,
+    out: Path,
+    *,
+    seed: int = 0,
+    image_size: int | None = None,
+    merge_tolerance: float | None = None,
 ) -> int:
     """Scripted Meta-World demonstrations into ``out``; the runner's exit status."""
     arguments = ["collect", *tasks, "--episodes", str(episodes), "--out", str(out)]
     arguments += ["--seed", str(seed)]
     if image_size is not None:
         arguments += ["--image-size", str(image_size)]
+    if merge_tolerance is not None:
+        arguments += ["--merge-tolerance", repr(merge_tolerance)]
     return _run(runner_command(arguments))
 
 
