@@ -11,7 +11,7 @@ pytest.importorskip("metaworld", reason="Meta-World runs in its own environment 
 
 from metaworld.policies import ENV_POLICY_MAP
 
-from rvaf_core.dataset import Dataset
+from rvaf_core.dataset import Dataset, DatasetError
 from rvaf_core.seeds import TRAIN_SEEDS
 from rvaf_sim.metaworld.collection import CREATOR, collect_metaworld
 from rvaf_sim.metaworld.demonstrations import (
@@ -189,6 +189,17 @@ def test_a_rerun_skips_the_episodes_already_written(collected):
     assert task.skipped_existing == 1
     assert task.written == 0
     assert task.expert_attempts == 0
+
+
+def test_a_dataset_is_not_resumed_with_another_merge_tolerance(collected):
+    out, _ = collected
+    before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
+    assert '"merge_tolerance": 0.005' in before
+    wider = RecordConfig(image_size=SIZE, merge_tolerance=0.02)
+    with pytest.raises(DatasetError, match=r"merged within 0\.005 m"):
+        collect_metaworld(["reach"], 2, out, config=wider, progress=False)
+    assert (out / "dataset.json").read_text() == before  # nothing written, nothing lost
+    assert Dataset(out).episodes() == episodes
 
 
 # Experts that move on from a sub-goal without stopping (the stop rule alone found one keyframe

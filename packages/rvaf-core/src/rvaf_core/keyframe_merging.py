@@ -15,6 +15,10 @@ import numpy as np
 
 from rvaf_core.geometry import quat_to_matrix
 
+# Two keyframes with one gripper state whose tool positions are this close (metres) repeat one
+# action, unless a recorder says otherwise (Meta-World's ``RecordConfig.merge_tolerance``).
+POSITION_TOLERANCE = 0.005
+
 
 def _rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
     relative = quat_to_matrix(q_a).T @ quat_to_matrix(q_b)
@@ -27,7 +31,7 @@ def repeated_keyframe_runs(
     quaternions: np.ndarray,
     gripper_open: np.ndarray,
     *,
-    position_tolerance: float = 0.005,
+    position_tolerance: float = POSITION_TOLERANCE,
     angle_tolerance: float = 0.05,
 ) -> list[tuple[int, int]]:
     """(first, last) keyframe of each run of consecutive keyframes that repeat one action.
@@ -63,7 +67,7 @@ def merge_repeated_keyframes(
     quaternions: np.ndarray,
     gripper_open: np.ndarray,
     *,
-    position_tolerance: float = 0.005,
+    position_tolerance: float = POSITION_TOLERANCE,
     angle_tolerance: float = 0.05,
 ) -> np.ndarray:
     """Keyframe indices with each run of repeated actions reduced to its last keyframe."""

@@ -17,9 +17,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from rvaf_core.dataset import DatasetWriter
+from rvaf_core.dataset import DatasetError, DatasetInfo, DatasetWriter
+from rvaf_core.dataset_format import DATASET_JSON
 from rvaf_core.seeds import ATTEMPTS_PER_EPISODE, episode_seed
 from rvaf_sim.metaworld.demonstrations import (
+    MERGE_TOLERANCE,
     MetaWorldDemonstration,
     RecordConfig,
     record_demonstration,
@@ -62,7 +64,22 @@ class MetaWorldCollectReport:
 def metaworld_writer(
     out: Path, tasks: Sequence[str], config: RecordConfig, seed_offset: int
 ) -> DatasetWriter:
-    """The dataset writer for Meta-World demonstrations (creates or resumes ``out``)."""
+    """The dataset writer for Meta-World demonstrations (creates or resumes ``out``).
+
+    A dataset is resumed only with the merge tolerance its episodes were recorded with (the
+    writer would keep the old config and mix two keyframe rules without a word); datasets from
+    before the setting was recorded were merged at ``MERGE_TOLERANCE``."""
+    existing = out / DATASET_JSON
+    if existing.exists():
+        recorded = DatasetInfo.read(existing, within=out).config.get(
+            "merge_tolerance", MERGE_TOLERANCE
+        )
+        if recorded != config.merge_tolerance:
+            raise DatasetError(
+                f"{out}: cannot resume writing: its keyframes were merged within {recorded} m, "
+                f"this collection merges within {config.merge_tolerance} m; collect into a new "
+                "directory or pass the dataset's --merge-tolerance"
+            )
     return DatasetWriter(
         out,
         creator=CREATOR,

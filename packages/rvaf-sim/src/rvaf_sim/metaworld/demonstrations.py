@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvaf_core.geometry import quat_wxyz_to_xyzw
-from rvaf_core.keyframe_merging import merge_repeated_keyframes
+from rvaf_core.keyframe_merging import POSITION_TOLERANCE, merge_repeated_keyframes
 from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.metaworld.environment import (
@@ -85,8 +85,8 @@ FINGERS_SETTLE_STEPS = 20  # a command the fingers never move for takes effect a
 SUBGOAL_TRAVEL = 0.02
 PAUSE_STEPS = 40  # environment steps (0.5 s) the arm is held at most at a sub-goal
 # Consecutive keyframes with one gripper state closer than this (metres) are one action: the
-# run keeps its last (``rvaf_core.keyframe_merging``; the rvaf suite's recorders use 5 mm).
-MERGE_TOLERANCE = 0.005
+# run keeps its last (``rvaf_core.keyframe_merging``, whose 5 mm the rvaf suite's recorders use).
+MERGE_TOLERANCE = POSITION_TOLERANCE
 
 
 @dataclass(frozen=True)

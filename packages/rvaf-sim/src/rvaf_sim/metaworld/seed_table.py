@@ -82,9 +82,7 @@ def seed_table(results: Sequence[dict[str, Any]], labels: Sequence[str]) -> str:
         lines.append(f"| {task} | {group} | {per_seed} | {_cell(rate[task])} |")
     overall = [statistics.fmean(rate[t][s] for t in tasks) for s in range(len(results))]
     per_seed = " | ".join(f"{100 * r:.1f}" for r in overall)
-    lines += [
-        f"| **mean over {len(tasks)} tasks** | | {per_seed} | **{_cell(overall)}** |",
-    ]
+    lines.append(f"| **mean over {len(tasks)} tasks** | | {per_seed} | **{_cell(overall)}** |")
     if all("episodes" in r for r in results):
         counts = [failure_counts(r["episodes"]) for r in results]
         cells = " | ".join(f"{failed} ({stuck})" for failed, stuck in counts)
