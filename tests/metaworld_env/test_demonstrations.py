@@ -17,6 +17,7 @@ from rvaf_sim.metaworld.collection import CREATOR, collect_metaworld
 from rvaf_sim.metaworld.demonstrations import (
     KEYFRAMES,
     RecordConfig,
+    between_steps,
     record_demonstration,
     render_state,
     settled_gripper_states,
@@ -196,9 +197,20 @@ def test_a_dataset_is_not_resumed_with_another_merge_tolerance(collected):
     before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
     assert '"merge_tolerance": 0.005' in before
     wider = RecordConfig(image_size=SIZE, merge_tolerance=0.02)
-    with pytest.raises(DatasetError, match=r"merged within 0\.005 m"):
+    with pytest.raises(DatasetError, match=r"merge_tolerance 0\.005, .* --merge-tolerance"):
         collect_metaworld(["reach"], 2, out, config=wider, progress=False)
     assert (out / "dataset.json").read_text() == before  # nothing written, nothing lost
+    assert Dataset(out).episodes() == episodes
+
+
+def test_a_dataset_is_not_resumed_with_other_between_frames(collected):
+    out, _ = collected
+    before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
+    assert '"between_frames": 0' in before
+    denser = RecordConfig(image_size=SIZE, between_frames=2)
+    with pytest.raises(DatasetError, match=r"between_frames 0, .* --between-frames"):
+        collect_metaworld(["reach"], 2, out, config=denser, progress=False)
+    assert (out / "dataset.json").read_text() == before
     assert Dataset(out).episodes() == episodes
 
 
@@ -279,3 +291,40 @@ def test_a_wider_merge_tolerance_merges_the_creep_at_a_grasp():
     assert len(wide.keyframe_actions) < len(default.keyframe_actions)
     with pytest.raises(ValueError, match="merge_tolerance"):
         RecordConfig(merge_tolerance=-0.01)
+
+
+def test_between_frames_add_states_on_the_way_and_leave_the_keyframes_as_they_were():
+    plain = record_demonstration("pick-place", TRAIN_SEEDS[0], CONFIG)
+    dense = record_demonstration(
+        "pick-place", TRAIN_SEEDS[0], RecordConfig(image_size=SIZE, between_frames=2)
+    )
+    assert dense.keyframe_steps == plain.keyframe_steps
+    for a, b in zip(dense.keyframe_actions, plain.keyframe_actions, strict=True):
+        np.testing.assert_array_equal(a.to_vector(), b.to_vector())
+    # the keyframes' own frames are the same renderings, now with frames in between
+    assert len(dense.frames) > len(plain.frames)
+    for dense_index, plain_index in zip(
+        dense.keyframe_indices, plain.keyframe_indices, strict=True
+    ):
+        for name in DEFAULT_CAMERAS:
+            np.testing.assert_array_equal(
+                dense.frames[dense_index].cameras[name].rgb,
+                plain.frames[plain_index].cameras[name].rgb,
+            )
+    # at most two per motion, each after the previous keyframe and still at least half the
+    # motion (and 1 cm) from the keyframe it heads to, in the mocap positions of the stream
+    chosen = between_steps(dense.stream, dense.keyframe_steps, 2)
+    assert len(dense.frames) == 1 + len(dense.keyframe_steps) + sum(map(len, chosen))
+    assert sum(map(len, chosen)) >= len(dense.keyframe_steps)  # most motions get some
+    start = dense.stream.initial.mocap_pos[0]
+    previous = 0
+    for step, on_the_way in zip(dense.keyframe_steps, chosen, strict=True):
+        goal = dense.stream.steps[step - 1].mocap_position
+        needed = max(0.5 * np.linalg.norm(goal - start), 0.01)
+        assert len(on_the_way) <= 2
+        for t in on_the_way:
+            assert previous < t < step
+            assert np.linalg.norm(dense.stream.steps[t - 1].mocap_position - goal) >= needed
+        start, previous = goal, step
+    with pytest.raises(ValueError, match="between_frames"):
+        RecordConfig(between_frames=9)

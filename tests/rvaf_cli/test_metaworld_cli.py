@@ -52,6 +52,21 @@ def test_the_merge_tolerance_reaches_the_runner_and_only_for_metaworld(tmp_path,
     assert not (tmp_path / "d").exists()
 
 
+def test_between_frames_reach_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)
+    metaworld_suite.collect_metaworld_demos(["dial-turn"], 2, tmp_path, between_frames=2)
+    assert commands[0][-2:] == ["--between-frames", "2"]
+    metaworld_suite.collect_metaworld_demos(["reach"], 1, tmp_path)
+    assert "--between-frames" not in commands[1]  # the recorder's default: keyframes only
+    result = rvaf(
+        "collect", "--tasks", "reach_target", "--out", tmp_path / "d", "--between-frames", "2"
+    )
+    assert result.returncode != 0
+    assert "--between-frames is for --suite metaworld" in result.stderr
+    assert not (tmp_path / "d").exists()
+
+
 def test_collect_names_an_unknown_metaworld_task_before_starting(tmp_path):
     result = rvaf(
         "collect", "--suite", "metaworld", "--tasks", "reach,pick-lift", "--out", tmp_path

@@ -146,6 +146,28 @@ def test_samples_pair_the_previous_keyframe_with_the_next_action(tmp_path: Path)
         assert np.array_equal(target.to_vector(), actions[action].to_vector())
 
 
+def test_between_samples_pair_each_stored_frame_with_the_next_keyframe(tmp_path: Path) -> None:
+    written = _episode(["front"], frames=9)  # keyframes at frames 2, 4, 8
+    _writer(tmp_path, ["front"]).write_episode(TASK, 0, **written)
+    episode = Dataset(tmp_path).load_episode(TASK, 0)
+    frames, actions = written["frames"], written["keyframe_actions"]
+    # frames 1 (toward keyframe 0), 3 (toward 1), 5, 6, 7 (toward 2); 0 and keyframes are not
+    expected = [(1, 0), (3, 1), (5, 2), (6, 2), (7, 2)]
+    pairs = episode.between_samples()
+    assert [step for _, _, step in pairs] == [a for _, a in expected]
+    for (observation, target, _), (frame, action) in zip(pairs, expected, strict=True):
+        assert observation.timestamp == frames[frame].timestamp
+        assert np.array_equal(target.to_vector(), actions[action].to_vector())
+    assert len(episode.samples()) == 3  # the keyframe pairs are unchanged
+
+
+def test_an_episode_of_keyframes_only_has_no_between_samples(tmp_path: Path) -> None:
+    written = _episode(["front"], frames=4)
+    written["keyframe_indices"] = [1, 2, 3]
+    _writer(tmp_path, ["front"]).write_episode(TASK, 0, **written)
+    assert Dataset(tmp_path).load_episode(TASK, 0).between_samples() == []
+
+
 def test_collection_resumes_after_a_crash(tmp_path: Path) -> None:
     writer = _writer(tmp_path)
     for index in range(3):

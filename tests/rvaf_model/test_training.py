@@ -171,3 +171,59 @@ def test_global_batches_balance_tasks_and_depend_on_seed_and_step_only() -> None
     assert not np.array_equal(first, global_batch_indices(0, 6, tasks, 400))
     share_few = np.mean([tasks[i] == "few" for i in first])
     assert 0.4 < share_few < 0.6  # tasks drawn uniformly, not samples
+
+
+def test_between_keyframe_samples_add_the_stored_frames_toward_the_next_keyframe(
+    tmp_path: Path,
+) -> None:
+    from rvaf_core.dataset import DatasetWriter
+    from rvaf_core.types import KeyframeAction
+    from rvaf_model.training.data import STEP_SCALE, load_samples
+
+    from .conftest import BOUNDS, CAMERAS, SIZE, synthetic_observation
+
+    writer = DatasetWriter(
+        tmp_path / "data",
+        creator="tests",
+        cameras=[c.name for c in CAMERAS],
+        image_size=(SIZE, SIZE),
+        scene_bounds=BOUNDS,
+        tasks={"reach_box": 1},
+        config={},
+    )
+    boxes = [np.array([0.3 + 0.05 * i, 0.0]) for i in range(5)]
+    frames = [synthetic_observation(xy, (220, 30, 30)) for xy in boxes]
+    up = np.array([0.0, 0.0, 0.0, 1.0])
+    actions = [
+        KeyframeAction(np.array([0.4, 0.1, 0.2]), up, gripper_open=True, ignore_collisions=False),
+        KeyframeAction(np.array([0.6, -0.1, 0.3]), up, gripper_open=False, ignore_collisions=False),
+    ]
+    # frames: 0, 1 (between, toward keyframe 0), 2 = keyframe 0, 3 (between), 4 = keyframe 1
+    writer.write_episode(
+        "reach_box",
+        0,
+        instruction="reach the red box",
+        variation=0,
+        seed=0,
+        source="sim",
+        success=True,
+        frames=frames,
+        keyframe_indices=[2, 4],
+        keyframe_actions=actions,
+    )
+    plain_config = dataclasses.replace(tiny(), scene_bounds=BOUNDS)
+    plain = load_samples(tmp_path / "data", plain_config, progress=False)
+    config = dataclasses.replace(plain_config, between_keyframe_samples=True)
+    both = load_samples(tmp_path / "data", config, progress=False)
+    assert len(plain) == 2
+    assert len(both) == 4
+    for kept, again in zip(plain, both[:2], strict=True):  # the keyframe pairs come first
+        np.testing.assert_array_equal(kept.target_position, again.target_position)
+    extra = both[2:]
+    # each between frame targets the next keyframe, with that keyframe's sample's step
+    np.testing.assert_array_equal(extra[0].target_position, plain[0].target_position)
+    np.testing.assert_array_equal(extra[1].target_position, plain[1].target_position)
+    assert [s.gripper_open for s in extra] == [1, 0]
+    assert [float(s.proprio[1]) * STEP_SCALE for s in extra] == pytest.approx([0.0, 1.0])
+    # the between frames' own clouds: the box was elsewhere there than at the keyframe frames
+    assert not np.array_equal(extra[0].points, plain[0].points)

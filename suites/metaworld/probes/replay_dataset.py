@@ -7,6 +7,9 @@ Meta-World's environment:
 Per task: how many of its demonstrations succeed when only their keyframes are executed
 (``rvaf_sim.metaworld.execution.run_keyframe_episode``, as ``rvaf eval --suite metaworld`` runs
 a policy's answers). Prints a table and the mean over tasks; ``--json FILE`` writes them too.
+``--path-tolerance T`` first drops the stored keyframes that lie within T metres of the
+straight path between their neighbours (``rvaf_core.keyframe_simplification``), the ceiling a
+recorder with that setting would give.
 """
 
 from __future__ import annotations
@@ -15,10 +18,12 @@ import argparse
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from rvaf_core.atomic_files import write_json_atomic
 from rvaf_core.dataset import Dataset
+from rvaf_core.keyframe_simplification import simplify_keyframe_path
 from rvaf_sim.metaworld.execution import run_keyframe_episode
 
 
@@ -26,29 +31,52 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--path-tolerance", type=float, default=None, metavar="METRES")
     args = parser.parse_args()
     dataset = Dataset(args.dataset)
     solved: dict[str, list[bool]] = defaultdict(list)
+    counts: dict[str, list[int]] = defaultdict(list)
     for task, index in tqdm(dataset.episodes(), desc="replay", unit="episode"):
         episode = dataset.load_episode(task, index)
-        actions = iter(episode.keyframe_actions)
+        stored = list(episode.keyframe_actions)
+        if args.path_tolerance is not None:
+            kept = simplify_keyframe_path(
+                np.arange(len(stored)),
+                np.array([a.position for a in stored]),
+                np.array([a.quaternion for a in stored]),
+                np.array([a.gripper_open for a in stored]),
+                tolerance=args.path_tolerance,
+            )
+            stored = [stored[int(i)] for i in kept]
+        counts[task].append(len(stored))
+        actions = iter(stored)
         result = run_keyframe_episode(
             lambda observation, instruction, actions=actions: next(actions),
             task,
             episode.seed,
-            max_keyframes=len(episode.keyframe_actions),
+            max_keyframes=len(stored),
             image_size=dataset.image_size[0],
         )
         solved[task].append(result.success)
     rates = {task: sum(runs) / len(runs) for task, runs in solved.items()}
-    print("| task | demonstrations | replayed keyframes solve % |")
-    print("|---|---:|---:|")
+    keyframes = {task: sum(c) / len(c) for task, c in counts.items()}
+    print("| task | demonstrations | keyframes (mean) | replayed keyframes solve % |")
+    print("|---|---:|---:|---:|")
     for task, runs in solved.items():
-        print(f"| {task} | {len(runs)} | {100 * rates[task]:.0f} |")
+        print(f"| {task} | {len(runs)} | {keyframes[task]:.1f} | {100 * rates[task]:.0f} |")
     mean = sum(rates.values()) / len(rates)
     print(f"| **mean over {len(rates)} tasks** | | **{100 * mean:.1f}** |")
     if args.json is not None:
-        write_json_atomic(args.json, {"tasks": rates, "mean": mean}, "replay ceiling")
+        write_json_atomic(
+            args.json,
+            {
+                "tasks": rates,
+                "mean": mean,
+                "keyframes": keyframes,
+                "path_tolerance": args.path_tolerance,
+            },
+            "replay ceiling",
+        )
 
 
 if __name__ == "__main__":

@@ -12,6 +12,8 @@ part of the format are logged.
 
 Training pairs (docs/ARCHITECTURE.md): sample i of an episode is the observation at frame
 ``keyframe_indices[i - 1]`` (frame 0 for the first) with the target ``keyframe_actions[i]``.
+Frames stored between two keyframes (neither frame 0 nor a keyframe) are optional extra pairs,
+``Episode.between_samples``: each with the next keyframe's action as its target.
 """
 
 from __future__ import annotations
@@ -82,6 +84,23 @@ class Episode:
             (self.frames[start], action)
             for start, action in zip(starts, self.keyframe_actions, strict=True)
         ]
+
+    def between_samples(self) -> list[tuple[Observation, KeyframeAction, int]]:
+        """The extra training pairs of the frames stored between keyframes: (frame f, the
+        action of the first keyframe after f, that keyframe's position i in the list), for
+        every f that is neither frame 0 nor a keyframe and comes before the last keyframe.
+        ``samples()[i]`` has the same target: these are states on the way to it."""
+        pairs: list[tuple[Observation, KeyframeAction, int]] = []
+        keyframes = set(self.keyframe_indices)
+        target = 0
+        for frame in range(1, len(self.frames)):
+            while target < len(self.keyframe_indices) and self.keyframe_indices[target] < frame:
+                target += 1
+            if target == len(self.keyframe_indices):
+                break  # after the last keyframe: nothing is left to reach
+            if frame not in keyframes:
+                pairs.append((self.frames[frame], self.keyframe_actions[target], target))
+        return pairs
 
 
 class Dataset:

@@ -109,6 +109,9 @@ class RVAFConfig:
     yaw_noise_degrees: float = 45.0  # SE(3) augmentation: ± this yaw
     stage2_location_noise: float = 0.1  # cube units added to the zoom centre in training
     rotation_jitter_bins: int = 2  # teacher-forcing jitter of the conditioning bins
+    # Also train on the frames a dataset stores between keyframes, each toward the next
+    # keyframe (rvaf_core's Episode.between_samples); a dataset without such frames is unchanged.
+    between_keyframe_samples: bool = False
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the config
     # --- RVAF++ (paper §III-F) ------------------------------------------------------------
     sam2: Sam2Settings | None = None  # None: RVAF (the patch embedding sees all 10 channels)

@@ -142,6 +142,16 @@ def collect_command(
             "(metres) are merged to the last (default 0.005).",
         ),
     ] = None,
+    between_frames: Annotated[
+        int | None,
+        typer.Option(
+            "--between-frames",
+            min=0,
+            max=8,
+            help="Meta-World: also store this many frames of each motion between keyframes, "
+            "for `rvaf train --set between_keyframe_samples=true` (default 0).",
+        ),
+    ] = None,
 ) -> None:
     """Record demonstrations into a dataset (resumable): scripted in simulation, or from the
     bridge with --robot."""
@@ -151,13 +161,24 @@ def collect_command(
         fail(f"--suite must be one of {', '.join(SUITES)}, got {suite!r}")
     if suite == "metaworld":
         _collect_metaworld(
-            tasks, episodes, out, seed, robot, cameras, video, workers, merge_tolerance
+            tasks,
+            episodes,
+            out,
+            seed,
+            robot,
+            cameras,
+            video,
+            workers,
+            merge_tolerance,
+            between_frames,
         )
         return
     from rvaf_cli.errors import fail, refused
 
     if merge_tolerance is not None:
         fail("--merge-tolerance is for --suite metaworld; the rvaf suite's recorder merges at 5 mm")
+    if between_frames is not None:
+        fail("--between-frames is for --suite metaworld; the rvaf suite stores keyframes only")
     from rvaf_cli.output_checks import OutputPathError, check_dataset_output
     from rvaf_core.dataset import DatasetError
     from rvaf_sim.camera_rig import CAMERA_NAMES, CameraRigConfig
@@ -287,6 +308,7 @@ def _collect_metaworld(
     video: bool,
     workers: int,
     merge_tolerance: float | None,
+    between_frames: int | None,
 ) -> None:
     from rvaf_cli.errors import fail
     from rvaf_cli.workflows.metaworld_suite import MetaWorldSuiteError, collect_metaworld_demos
@@ -307,7 +329,12 @@ def _collect_metaworld(
     try:
         names = chosen_metaworld_tasks(split_names(tasks))
         status = collect_metaworld_demos(
-            names, episodes, out, seed=seed, merge_tolerance=merge_tolerance
+            names,
+            episodes,
+            out,
+            seed=seed,
+            merge_tolerance=merge_tolerance,
+            between_frames=between_frames,
         )
     except (UnknownMetaWorldTaskError, MetaWorldSuiteError) as error:
         fail(str(error))

@@ -1,7 +1,9 @@
 """Training samples from a dataset: point clouds, instructions and targets, kept in memory.
 
 Each sample is (observation at the previous keyframe → target keyframe action), as the dataset
-format defines. Point clouds are fused and cropped once
+format defines; with ``between_keyframe_samples``, also (a frame stored between two keyframes →
+the next keyframe's action), whose proprioception carries the step of that keyframe's own
+sample. Point clouds are fused and cropped once
 (``geometry.point_cloud.fuse_observation``) and subsampled to ``max_points`` with a generator
 seeded by the sample's position, so a dataset always gives the same samples.
 
@@ -163,6 +165,11 @@ def load_samples(
             samples.append(
                 make_sample(observation, action, episode.instruction, step, config, rng, task)
             )
+        if config.between_keyframe_samples:
+            for observation, action, step in episode.between_samples():
+                samples.append(
+                    make_sample(observation, action, episode.instruction, step, config, rng, task)
+                )
     if failed:
         logger.warning(
             "%s: left out %d failed demonstrations (success = false), e.g. %s; "

@@ -66,20 +66,26 @@ def metaworld_writer(
 ) -> DatasetWriter:
     """The dataset writer for Meta-World demonstrations (creates or resumes ``out``).
 
-    A dataset is resumed only with the merge tolerance its episodes were recorded with (the
-    writer would keep the old config and mix two keyframe rules without a word); datasets from
-    before the setting was recorded were merged at ``MERGE_TOLERANCE``."""
+    A dataset is resumed only with the merge tolerance and the between frames its episodes
+    were recorded with (the writer would keep the old config and mix two recordings without a
+    word); datasets from before a setting was recorded used ``MERGE_TOLERANCE`` and no
+    between frames."""
     existing = out / DATASET_JSON
     if existing.exists():
-        recorded = DatasetInfo.read(existing, within=out).config.get(
-            "merge_tolerance", MERGE_TOLERANCE
-        )
-        if recorded != config.merge_tolerance:
-            raise DatasetError(
-                f"{out}: cannot resume writing: its keyframes were merged within {recorded} m, "
-                f"this collection merges within {config.merge_tolerance} m; collect into a new "
-                "directory or pass the dataset's --merge-tolerance"
-            )
+        recorded = DatasetInfo.read(existing, within=out).config
+        # setting: (its value for datasets recorded before it was, the flag that sets it)
+        rules = {
+            "merge_tolerance": (MERGE_TOLERANCE, "--merge-tolerance"),
+            "between_frames": (0, "--between-frames"),
+        }
+        for name, (before, flag) in rules.items():
+            value, wanted = recorded.get(name, before), getattr(config, name)
+            if value != wanted:
+                raise DatasetError(
+                    f"{out}: cannot resume writing: its episodes were recorded with {name} "
+                    f"{value}, this collection uses {wanted}; collect into a new directory or "
+                    f"pass the dataset's {flag}"
+                )
     return DatasetWriter(
         out,
         creator=CREATOR,
@@ -96,6 +102,7 @@ def metaworld_writer(
             "segmentation": config.segmentation,
             "pause_at_subgoals": config.pause_at_subgoals,
             "merge_tolerance": config.merge_tolerance,
+            "between_frames": config.between_frames,
             "seed_offset": seed_offset,
         },
     )

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import logging
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,6 +87,12 @@ PAUSE_STEPS = 40  # environment steps (0.5 s) the arm is held at most at a sub-g
 # Consecutive keyframes with one gripper state closer than this (metres) are one action: the
 # run keeps its last (``rvaf_core.keyframe_merging``, whose 5 mm the rvaf suite's recorders use).
 MERGE_TOLERANCE = POSITION_TOLERANCE
+# Frames between keyframes (``RecordConfig.between_frames``): taken only where the hand is still
+# at least this fraction of the motion's length, and this many metres, from the keyframe it is
+# moving to, so that a between frame never looks like the keyframe itself (whose own sample
+# points at the keyframe after it).
+BETWEEN_MIN_FRACTION = 0.5
+BETWEEN_MIN_DISTANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -101,10 +107,13 @@ class RecordConfig:
     segmentation: bool = True  # store body-id segmentation with the frames (optional data)
     pause_at_subgoals: bool = True  # hold the arm still at the expert's sub-goals (above)
     merge_tolerance: float = MERGE_TOLERANCE  # metres, repeated keyframes (above)
+    between_frames: int = 0  # frames rendered per motion between keyframes (above)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.merge_tolerance < 0.1:
             raise ValueError(f"merge_tolerance must be in [0, 0.1) m, got {self.merge_tolerance}")
+        if not 0 <= self.between_frames <= 8:
+            raise ValueError(f"between_frames must be in [0, 8], got {self.between_frames}")
         if isinstance(self.cameras, str) or not self.cameras:
             raise ValueError(f"cameras must be one or more camera names, got {self.cameras!r}")
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -158,8 +167,8 @@ class MetaWorldDemonstration:
     stream: ExpertStream
     instruction: str
     keyframe_steps: tuple[int, ...] = ()  # environment steps (1-based) of the keyframes
-    frames: tuple[Observation, ...] = ()  # frame 0, then one per keyframe
-    keyframe_indices: tuple[int, ...] = ()  # indices into ``frames``: 1 … K
+    frames: tuple[Observation, ...] = ()  # frame 0, then per keyframe its between frames and it
+    keyframe_indices: tuple[int, ...] = ()  # indices into ``frames`` (1 … K without between ones)
     keyframe_actions: tuple[KeyframeAction, ...] = ()
 
     @property
@@ -334,6 +343,32 @@ def render_state(
     return episode.observe(segmentation=segmentation)
 
 
+def between_steps(stream: ExpertStream, steps: Sequence[int], count: int) -> list[list[int]]:
+    """For each keyframe step (1-based) of ``steps``, up to ``count`` environment steps of the
+    motion toward it whose frames may stand for "on the way there": after the previous keyframe
+    (or the reset), with the mocap still at least ``BETWEEN_MIN_FRACTION`` of the motion and
+    ``BETWEEN_MIN_DISTANCE`` away from the keyframe's, evenly spread over those steps."""
+    chosen: list[list[int]] = []
+    start_position = np.asarray(stream.initial.mocap_pos[0], dtype=np.float64)
+    previous = 0
+    for step in steps:
+        goal = stream.steps[step - 1].mocap_position
+        length = float(np.linalg.norm(goal - start_position))
+        needed = max(BETWEEN_MIN_FRACTION * length, BETWEEN_MIN_DISTANCE)
+        candidates = [
+            t
+            for t in range(previous + 1, step)
+            if np.linalg.norm(stream.steps[t - 1].mocap_position - goal) >= needed
+        ]
+        if count and candidates:
+            picks = np.linspace(0, len(candidates) - 1, min(count, len(candidates)))
+            chosen.append(sorted({candidates[p] for p in picks.round().astype(int).tolist()}))
+        else:
+            chosen.append([])
+        start_position, previous = goal, step
+    return chosen
+
+
 def demonstration_from_stream(
     episode: MetaWorldEpisode, stream: ExpertStream, config: RecordConfig
 ) -> MetaWorldDemonstration:
@@ -344,7 +379,14 @@ def demonstration_from_stream(
         return MetaWorldDemonstration(stream, instruction)
     steps = keyframe_steps(stream, config.keyframes, config.merge_tolerance)
     by_step = [stream.steps[k - 1] for k in steps]
-    states = [stream.initial, *(s.state for s in by_step)]
+    states = [stream.initial]
+    indices: list[int] = []
+    for keyframe, on_the_way in zip(
+        by_step, between_steps(stream, steps, config.between_frames), strict=True
+    ):
+        states += [stream.steps[t - 1].state for t in on_the_way]
+        states.append(keyframe.state)
+        indices.append(len(states) - 1)
     frames = tuple(
         render_state(episode, state, segmentation=config.segmentation) for state in states
     )
@@ -364,7 +406,7 @@ def demonstration_from_stream(
         instruction,
         keyframe_steps=steps,
         frames=frames,
-        keyframe_indices=tuple(range(1, len(frames))),
+        keyframe_indices=tuple(indices),
         keyframe_actions=actions,
     )
 

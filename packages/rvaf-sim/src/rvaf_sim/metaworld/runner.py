@@ -40,6 +40,12 @@ def _parser() -> argparse.ArgumentParser:
     collect.add_argument(
         "--merge-tolerance", type=float, default=None, help="metres; RecordConfig's default"
     )
+    collect.add_argument(
+        "--between-frames",
+        type=int,
+        default=None,
+        help="frames rendered per motion between keyframes (extra training samples)",
+    )
     collect.add_argument("--no-progress", action="store_true")
     evaluate = commands.add_parser("evaluate", help="a served policy on unseen instances")
     evaluate.add_argument("tasks", nargs="+")
@@ -65,6 +71,8 @@ def _collect(args: argparse.Namespace) -> int:
         settings["image_size"] = args.image_size
     if args.merge_tolerance is not None:
         settings["merge_tolerance"] = args.merge_tolerance
+    if args.between_frames is not None:
+        settings["between_frames"] = args.between_frames
     config = RecordConfig(**settings)
     report = collect_metaworld(
         chosen_metaworld_tasks(args.tasks),
