@@ -10,14 +10,14 @@ the segment between its neighbours adds nothing to the motion.
 ``simplify_keyframe_path`` removes those keyframes with the Ramer–Douglas–Peucker rule, within
 runs of one gripper state: a keyframe is kept when its position is more than ``tolerance``
 metres from the segment joining the kept keyframes around it, or its orientation is more than
-``angle_tolerance`` from both of theirs. The last keyframe of each run (where the gripper
-switches, or the episode ends) is always kept: the first keyframe, the last, and every
-keyframe whose gripper state differs from the one before it are the anchors, and between two
-anchors the executor moves with one gripper state, so only the straight path between them is
-simplified.
+``angle_tolerance`` from both of theirs. The first keyframe, the last, and every keyframe whose
+gripper state differs from the one before it are anchors, always kept: between two anchors the
+executor moves with one gripper state, so only the straight path between them is simplified.
 
-This is a recipe choice of this project (``RecordConfig.path_tolerance`` in the Meta-World
-recorder, off by default); PerAct and RVT keep every keyframe.
+No recorder uses it: ``suites/metaworld/probes/replay_dataset.py --path-tolerance`` measures
+what it would do to the replayed keyframes, and on Meta-World's easy group it broke dial-turn
+(its expert's many short stops are what keep the push slow enough) while thinning the other
+tasks little (``docs/results.md``). PerAct and RVT keep every keyframe.
 """
 
 from __future__ import annotations
