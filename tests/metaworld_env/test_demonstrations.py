@@ -203,6 +203,17 @@ def test_a_dataset_is_not_resumed_with_another_merge_tolerance(collected):
     assert Dataset(out).episodes() == episodes
 
 
+def test_a_dataset_is_not_resumed_with_another_path_tolerance(collected):
+    out, _ = collected
+    before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
+    assert '"path_tolerance": null' in before
+    simplified = RecordConfig(image_size=SIZE, path_tolerance=0.01)
+    with pytest.raises(DatasetError, match=r"path_tolerance None, .* --path-tolerance"):
+        collect_metaworld(["reach"], 2, out, config=simplified, progress=False)
+    assert (out / "dataset.json").read_text() == before
+    assert Dataset(out).episodes() == episodes
+
+
 def test_a_dataset_is_not_resumed_with_other_between_frames(collected):
     out, _ = collected
     before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
@@ -328,3 +339,27 @@ def test_between_frames_add_states_on_the_way_and_leave_the_keyframes_as_they_we
         start, previous = goal, step
     with pytest.raises(ValueError, match="between_frames"):
         RecordConfig(between_frames=9)
+
+
+def test_a_path_tolerance_drops_the_stops_of_a_slow_press_and_the_rest_still_solves():
+    # button-press-wall's expert presses the button behind the wall in many short stops
+    default = record_demonstration("button-press-wall", TRAIN_SEEDS[0], CONFIG)
+    simplified = record_demonstration(
+        "button-press-wall", TRAIN_SEEDS[0], RecordConfig(image_size=SIZE, path_tolerance=0.01)
+    )
+    assert len(simplified.keyframe_actions) < len(default.keyframe_actions) - 2
+    # what is kept is a subset of the default's keyframes, ending where it ends
+    assert set(simplified.keyframe_steps) <= set(default.keyframe_steps)
+    assert simplified.keyframe_steps[-1] == default.keyframe_steps[-1]
+    assert len(simplified.frames) == len(simplified.keyframe_actions) + 1
+    actions = iter(simplified.keyframe_actions)
+    result = run_keyframe_episode(
+        lambda observation, instruction: next(actions),
+        "button-press-wall",
+        TRAIN_SEEDS[0],
+        max_keyframes=len(simplified.keyframe_actions),
+        image_size=SIZE,
+    )
+    assert result.success, result
+    with pytest.raises(ValueError, match="path_tolerance"):
+        RecordConfig(path_tolerance=-0.01)

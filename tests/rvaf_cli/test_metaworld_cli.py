@@ -52,6 +52,21 @@ def test_the_merge_tolerance_reaches_the_runner_and_only_for_metaworld(tmp_path,
     assert not (tmp_path / "d").exists()
 
 
+def test_the_path_tolerance_reaches_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)
+    metaworld_suite.collect_metaworld_demos(["button-press-wall"], 2, tmp_path, path_tolerance=0.01)
+    assert commands[0][-2:] == ["--path-tolerance", "0.01"]
+    metaworld_suite.collect_metaworld_demos(["reach"], 1, tmp_path)
+    assert "--path-tolerance" not in commands[1]  # the recorder keeps every keyframe
+    result = rvaf(
+        "collect", "--tasks", "reach_target", "--out", tmp_path / "d", "--path-tolerance", "0.01"
+    )
+    assert result.returncode != 0
+    assert "--path-tolerance is for --suite metaworld" in result.stderr
+    assert not (tmp_path / "d").exists()
+
+
 def test_between_frames_reach_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
     commands = []
     monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)

@@ -14,10 +14,10 @@ metres from the segment joining the kept keyframes around it, or its orientation
 gripper state differs from the one before it are anchors, always kept: between two anchors the
 executor moves with one gripper state, so only the straight path between them is simplified.
 
-No recorder uses it: ``suites/metaworld/probes/replay_dataset.py --path-tolerance`` measures
-what it would do to the replayed keyframes, and on Meta-World's easy group it broke dial-turn
-(its expert's many short stops are what keep the push slow enough) while thinning the other
-tasks little (``docs/results.md``). PerAct and RVT keep every keyframe.
+A recipe choice of this project, off by default: the Meta-World recorder's
+``RecordConfig.path_tolerance`` (``rvaf collect --suite metaworld --path-tolerance``), and
+``suites/metaworld/probes/replay_dataset.py --path-tolerance`` for what it does to replayed
+keyframes (``docs/results.md``). PerAct and RVT keep every keyframe.
 """
 
 from __future__ import annotations

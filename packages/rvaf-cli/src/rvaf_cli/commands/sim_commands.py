@@ -142,6 +142,15 @@ def collect_command(
             "(metres) are merged to the last (default 0.005).",
         ),
     ] = None,
+    path_tolerance: Annotated[
+        float | None,
+        typer.Option(
+            "--path-tolerance",
+            min=0.0,
+            help="Meta-World: drop keyframes closer than this (metres) to the straight path "
+            "between their neighbours (default: keep them).",
+        ),
+    ] = None,
     between_frames: Annotated[
         int | None,
         typer.Option(
@@ -170,6 +179,7 @@ def collect_command(
             video,
             workers,
             merge_tolerance,
+            path_tolerance,
             between_frames,
         )
         return
@@ -177,6 +187,8 @@ def collect_command(
 
     if merge_tolerance is not None:
         fail("--merge-tolerance is for --suite metaworld; the rvaf suite's recorder merges at 5 mm")
+    if path_tolerance is not None:
+        fail("--path-tolerance is for --suite metaworld; the rvaf suite keeps every keyframe")
     if between_frames is not None:
         fail("--between-frames is for --suite metaworld; the rvaf suite stores keyframes only")
     from rvaf_cli.output_checks import OutputPathError, check_dataset_output
@@ -308,6 +320,7 @@ def _collect_metaworld(
     video: bool,
     workers: int,
     merge_tolerance: float | None,
+    path_tolerance: float | None,
     between_frames: int | None,
 ) -> None:
     from rvaf_cli.errors import fail
@@ -334,6 +347,7 @@ def _collect_metaworld(
             out,
             seed=seed,
             merge_tolerance=merge_tolerance,
+            path_tolerance=path_tolerance,
             between_frames=between_frames,
         )
     except (UnknownMetaWorldTaskError, MetaWorldSuiteError) as error:

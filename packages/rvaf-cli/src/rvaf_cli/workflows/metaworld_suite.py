@@ -75,6 +75,7 @@ def collect_metaworld_demos(
     seed: int = 0,
     image_size: int | None = None,
     merge_tolerance: float | None = None,
+    path_tolerance: float | None = None,
     between_frames: int | None = None,
 ) -> int:
     """Scripted Meta-World demonstrations into ``out``; the runner's exit status."""
@@ -84,6 +85,8 @@ def collect_metaworld_demos(
         arguments += ["--image-size", str(image_size)]
     if merge_tolerance is not None:
         arguments += ["--merge-tolerance", repr(merge_tolerance)]
+    if path_tolerance is not None:
+        arguments += ["--path-tolerance", repr(path_tolerance)]
     if between_frames is not None:
         arguments += ["--between-frames", str(between_frames)]
     return _run(runner_command(arguments))

@@ -22,6 +22,7 @@ from rvaf_core.dataset_format import DATASET_JSON
 from rvaf_core.seeds import ATTEMPTS_PER_EPISODE, episode_seed
 from rvaf_sim.metaworld.demonstrations import (
     MERGE_TOLERANCE,
+    PATH_TOLERANCE,
     MetaWorldDemonstration,
     RecordConfig,
     record_demonstration,
@@ -66,16 +67,17 @@ def metaworld_writer(
 ) -> DatasetWriter:
     """The dataset writer for Meta-World demonstrations (creates or resumes ``out``).
 
-    A dataset is resumed only with the merge tolerance and the between frames its episodes
-    were recorded with (the writer would keep the old config and mix two recordings without a
-    word); datasets from before a setting was recorded used ``MERGE_TOLERANCE`` and no
-    between frames."""
+    A dataset is resumed only with the merge and path tolerances and the between frames its
+    episodes were recorded with (the writer would keep the old config and mix two recordings
+    without a word); datasets from before a setting was recorded used ``MERGE_TOLERANCE``, no
+    path simplification and no between frames."""
     existing = out / DATASET_JSON
     if existing.exists():
         recorded = DatasetInfo.read(existing, within=out).config
         # setting: (its value for datasets recorded before it was, the flag that sets it)
         rules = {
             "merge_tolerance": (MERGE_TOLERANCE, "--merge-tolerance"),
+            "path_tolerance": (PATH_TOLERANCE, "--path-tolerance"),
             "between_frames": (0, "--between-frames"),
         }
         for name, (before, flag) in rules.items():
@@ -102,6 +104,7 @@ def metaworld_writer(
             "segmentation": config.segmentation,
             "pause_at_subgoals": config.pause_at_subgoals,
             "merge_tolerance": config.merge_tolerance,
+            "path_tolerance": config.path_tolerance,
             "between_frames": config.between_frames,
             "seed_offset": seed_offset,
         },

@@ -52,6 +52,7 @@ import numpy as np
 
 from rvaf_core.geometry import quat_wxyz_to_xyzw
 from rvaf_core.keyframe_merging import POSITION_TOLERANCE, merge_repeated_keyframes
+from rvaf_core.keyframe_simplification import simplify_keyframe_path
 from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.metaworld.environment import (
@@ -87,6 +88,10 @@ PAUSE_STEPS = 40  # environment steps (0.5 s) the arm is held at most at a sub-g
 # Consecutive keyframes with one gripper state closer than this (metres) are one action: the
 # run keeps its last (``rvaf_core.keyframe_merging``, whose 5 mm the rvaf suite's recorders use).
 MERGE_TOLERANCE = POSITION_TOLERANCE
+# Keyframes within this distance (metres) of the straight path between their neighbours are
+# dropped after the merge (``rvaf_core.keyframe_simplification``); None keeps them all, as
+# every dataset recorded before the setting existed.
+PATH_TOLERANCE: float | None = None
 # Frames between keyframes (``RecordConfig.between_frames``): taken only where the hand is still
 # at least this fraction of the motion's length, and this many metres, from the keyframe it is
 # moving to, so that a between frame never looks like the keyframe itself (whose own sample
@@ -107,11 +112,16 @@ class RecordConfig:
     segmentation: bool = True  # store body-id segmentation with the frames (optional data)
     pause_at_subgoals: bool = True  # hold the arm still at the expert's sub-goals (above)
     merge_tolerance: float = MERGE_TOLERANCE  # metres, repeated keyframes (above)
+    path_tolerance: float | None = PATH_TOLERANCE  # metres, keyframes on a straight path
     between_frames: int = 0  # frames rendered per motion between keyframes (above)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.merge_tolerance < 0.1:
             raise ValueError(f"merge_tolerance must be in [0, 0.1) m, got {self.merge_tolerance}")
+        if self.path_tolerance is not None and not 0.0 <= self.path_tolerance < 0.1:
+            raise ValueError(
+                f"path_tolerance must be None or in [0, 0.1) m, got {self.path_tolerance}"
+            )
         if not 0 <= self.between_frames <= 8:
             raise ValueError(f"between_frames must be in [0, 8], got {self.between_frames}")
         if isinstance(self.cameras, str) or not self.cameras:
@@ -270,9 +280,12 @@ def keyframe_steps(
     stream: ExpertStream,
     config: KeyframeConfig = KEYFRAMES,
     merge_tolerance: float = MERGE_TOLERANCE,
+    path_tolerance: float | None = PATH_TOLERANCE,
 ) -> tuple[int, ...]:
     """The environment steps (1-based) that are keyframes of ``stream``; consecutive ones with
-    one gripper state within ``merge_tolerance`` metres of each other keep only the last.
+    one gripper state within ``merge_tolerance`` metres of each other keep only the last, and
+    with a ``path_tolerance``, those within it of the straight path between their neighbours
+    are then dropped.
 
     The rule sees the steps' states only, not the state before step 1: that is the stream the
     probe measured ``KEYFRAMES`` on (an arm at rest at reset would also start the stop buffer
@@ -290,6 +303,10 @@ def keyframe_steps(
     merged = merge_repeated_keyframes(
         found, positions, quaternions, gripper, position_tolerance=merge_tolerance
     )
+    if path_tolerance is not None:
+        merged = simplify_keyframe_path(
+            merged, positions, quaternions, gripper, tolerance=path_tolerance
+        )
     return tuple(int(i) + 1 for i in merged)
 
 
@@ -377,7 +394,7 @@ def demonstration_from_stream(
     instruction = episode.task.instruction
     if not stream.success:
         return MetaWorldDemonstration(stream, instruction)
-    steps = keyframe_steps(stream, config.keyframes, config.merge_tolerance)
+    steps = keyframe_steps(stream, config.keyframes, config.merge_tolerance, config.path_tolerance)
     by_step = [stream.steps[k - 1] for k in steps]
     states = [stream.initial]
     indices: list[int] = []

@@ -41,6 +41,12 @@ def _parser() -> argparse.ArgumentParser:
         "--merge-tolerance", type=float, default=None, help="metres; RecordConfig's default"
     )
     collect.add_argument(
+        "--path-tolerance",
+        type=float,
+        default=None,
+        help="metres; drop keyframes this close to the straight path between their neighbours",
+    )
+    collect.add_argument(
         "--between-frames",
         type=int,
         default=None,
@@ -71,6 +77,8 @@ def _collect(args: argparse.Namespace) -> int:
         settings["image_size"] = args.image_size
     if args.merge_tolerance is not None:
         settings["merge_tolerance"] = args.merge_tolerance
+    if args.path_tolerance is not None:
+        settings["path_tolerance"] = args.path_tolerance
     if args.between_frames is not None:
         settings["between_frames"] = args.between_frames
     config = RecordConfig(**settings)
