@@ -192,36 +192,30 @@ def test_a_rerun_skips_the_episodes_already_written(collected):
     assert task.expert_attempts == 0
 
 
-def test_a_dataset_is_not_resumed_with_another_merge_tolerance(collected):
+# setting, the dataset.json text it was recorded with, another value, what the refusal names
+RECORDING_SETTINGS = [
+    (
+        "merge_tolerance",
+        '"merge_tolerance": 0.005',
+        0.02,
+        r"merge_tolerance 0\.005, .* --merge-tolerance",
+    ),
+    ("path_tolerance", '"path_tolerance": null', 0.01, r"path_tolerance None, .* --path-tolerance"),
+    ("between_frames", '"between_frames": 0', 2, r"between_frames 0, .* --between-frames"),
+]
+
+
+@pytest.mark.parametrize(("setting", "recorded", "other", "named"), RECORDING_SETTINGS)
+def test_a_dataset_is_not_resumed_with_another_recording_setting(
+    collected, setting, recorded, other, named
+):
     out, _ = collected
     before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
-    assert '"merge_tolerance": 0.005' in before
-    wider = RecordConfig(image_size=SIZE, merge_tolerance=0.02)
-    with pytest.raises(DatasetError, match=r"merge_tolerance 0\.005, .* --merge-tolerance"):
-        collect_metaworld(["reach"], 2, out, config=wider, progress=False)
+    assert recorded in before
+    changed = RecordConfig(image_size=SIZE, **{setting: other})
+    with pytest.raises(DatasetError, match=named):
+        collect_metaworld(["reach"], 2, out, config=changed, progress=False)
     assert (out / "dataset.json").read_text() == before  # nothing written, nothing lost
-    assert Dataset(out).episodes() == episodes
-
-
-def test_a_dataset_is_not_resumed_with_another_path_tolerance(collected):
-    out, _ = collected
-    before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
-    assert '"path_tolerance": null' in before
-    simplified = RecordConfig(image_size=SIZE, path_tolerance=0.01)
-    with pytest.raises(DatasetError, match=r"path_tolerance None, .* --path-tolerance"):
-        collect_metaworld(["reach"], 2, out, config=simplified, progress=False)
-    assert (out / "dataset.json").read_text() == before
-    assert Dataset(out).episodes() == episodes
-
-
-def test_a_dataset_is_not_resumed_with_other_between_frames(collected):
-    out, _ = collected
-    before, episodes = (out / "dataset.json").read_text(), Dataset(out).episodes()
-    assert '"between_frames": 0' in before
-    denser = RecordConfig(image_size=SIZE, between_frames=2)
-    with pytest.raises(DatasetError, match=r"between_frames 0, .* --between-frames"):
-        collect_metaworld(["reach"], 2, out, config=denser, progress=False)
-    assert (out / "dataset.json").read_text() == before
     assert Dataset(out).episodes() == episodes
 
 

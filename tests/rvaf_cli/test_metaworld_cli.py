@@ -34,51 +34,30 @@ def test_collect_refuses_what_the_metaworld_suite_does_not_do(tmp_path, flags, n
     assert not list(tmp_path.iterdir())
 
 
-def test_the_merge_tolerance_reaches_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
+# keyword of collect_metaworld_demos, its flag, a value, what the rvaf suite's refusal says
+RECORDER_OPTIONS = [
+    ("merge_tolerance", "--merge-tolerance", 0.02, "the rvaf suite's recorder merges at 5 mm"),
+    ("path_tolerance", "--path-tolerance", 0.01, "the rvaf suite keeps every keyframe"),
+    ("between_frames", "--between-frames", 2, "the rvaf suite stores keyframes only"),
+]
+
+
+@pytest.mark.parametrize(("keyword", "flag", "value", "refusal"), RECORDER_OPTIONS)
+def test_a_recorder_option_reaches_the_runner_and_only_for_metaworld(
+    tmp_path, monkeypatch, keyword, flag, value, refusal
+):
     commands = []
     monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)
     status = metaworld_suite.collect_metaworld_demos(
-        ["peg-insert-side"], 2, tmp_path, merge_tolerance=0.02
+        ["peg-insert-side"], 2, tmp_path, **{keyword: value}
     )
     assert status == 0
-    assert commands[0][-2:] == ["--merge-tolerance", "0.02"]
+    assert commands[0][-2:] == [flag, str(value)]
     metaworld_suite.collect_metaworld_demos(["reach"], 1, tmp_path)
-    assert "--merge-tolerance" not in commands[1]  # the recorder's default (5 mm)
-    result = rvaf(
-        "collect", "--tasks", "reach_target", "--out", tmp_path / "d", "--merge-tolerance", "0.02"
-    )
+    assert flag not in commands[1]  # the recorder's default
+    result = rvaf("collect", "--tasks", "reach_target", "--out", tmp_path / "d", flag, str(value))
     assert result.returncode != 0
-    assert "--merge-tolerance is for --suite metaworld" in result.stderr
-    assert not (tmp_path / "d").exists()
-
-
-def test_the_path_tolerance_reaches_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
-    commands = []
-    monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)
-    metaworld_suite.collect_metaworld_demos(["button-press-wall"], 2, tmp_path, path_tolerance=0.01)
-    assert commands[0][-2:] == ["--path-tolerance", "0.01"]
-    metaworld_suite.collect_metaworld_demos(["reach"], 1, tmp_path)
-    assert "--path-tolerance" not in commands[1]  # the recorder keeps every keyframe
-    result = rvaf(
-        "collect", "--tasks", "reach_target", "--out", tmp_path / "d", "--path-tolerance", "0.01"
-    )
-    assert result.returncode != 0
-    assert "--path-tolerance is for --suite metaworld" in result.stderr
-    assert not (tmp_path / "d").exists()
-
-
-def test_between_frames_reach_the_runner_and_only_for_metaworld(tmp_path, monkeypatch):
-    commands = []
-    monkeypatch.setattr(metaworld_suite, "_run", lambda command: commands.append(command) or 0)
-    metaworld_suite.collect_metaworld_demos(["dial-turn"], 2, tmp_path, between_frames=2)
-    assert commands[0][-2:] == ["--between-frames", "2"]
-    metaworld_suite.collect_metaworld_demos(["reach"], 1, tmp_path)
-    assert "--between-frames" not in commands[1]  # the recorder's default: keyframes only
-    result = rvaf(
-        "collect", "--tasks", "reach_target", "--out", tmp_path / "d", "--between-frames", "2"
-    )
-    assert result.returncode != 0
-    assert "--between-frames is for --suite metaworld" in result.stderr
+    assert f"{flag} is for --suite metaworld; {refusal}" in result.stderr
     assert not (tmp_path / "d").exists()
 
 
