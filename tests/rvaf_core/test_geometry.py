@@ -160,3 +160,13 @@ def test_one_tolerance_for_the_rotation_and_the_last_row() -> None:
     assert is_rotation(R * (1 + 0.3 * RIGID_TOLERANCE))
     assert not is_rotation(R * (1 + 0.6 * RIGID_TOLERANCE))
     assert not is_rotation(np.full((3, 3), np.nan))
+
+
+def test_the_rotation_angle_between_two_quaternions() -> None:
+    from rvaf_core.geometry import rotation_angle
+
+    identity = np.array([0.0, 0.0, 0.0, 1.0])
+    about_z = np.array([0.0, 0.0, np.sin(0.25), np.cos(0.25)])  # 0.5 rad
+    assert rotation_angle(identity, about_z) == pytest.approx(0.5)
+    assert rotation_angle(about_z, identity) == pytest.approx(0.5)
+    assert rotation_angle(about_z, -about_z) == pytest.approx(0.0, abs=1e-6)  # one rotation

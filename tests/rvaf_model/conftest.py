@@ -62,17 +62,22 @@ def synthetic_observation(box_xy: np.ndarray, colour: tuple[int, int, int]) -> O
     return Observation(frames, np.zeros(6), 0.085, np.array([0.4, 0, 0.4, 0, 0, 0, 1.0]), 0.0)
 
 
-def write_synthetic_dataset(root: Path, episodes: int = 4) -> Path:
-    """Episodes of 'reach the red/blue box': one keyframe above the named box."""
-    writer = DatasetWriter(
+def synthetic_writer(root: Path, variations: int = 2) -> DatasetWriter:
+    """A dataset writer for the synthetic scenes: task ``reach_box``, the two cameras."""
+    return DatasetWriter(
         root,
         creator="tests",
         cameras=[c.name for c in CAMERAS],
         image_size=(SIZE, SIZE),
         scene_bounds=BOUNDS,
-        tasks={"reach_box": 2},
+        tasks={"reach_box": variations},
         config={},
     )
+
+
+def write_synthetic_dataset(root: Path, episodes: int = 4) -> Path:
+    """Episodes of 'reach the red/blue box': one keyframe above the named box."""
+    writer = synthetic_writer(root)
     rng = np.random.default_rng(0)
     down = matrix_to_quat(euler_xyz_to_matrix([np.pi, 0.0, 0.0]))
     for index in range(episodes):

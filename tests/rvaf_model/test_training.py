@@ -176,21 +176,12 @@ def test_global_batches_balance_tasks_and_depend_on_seed_and_step_only() -> None
 def test_between_keyframe_samples_add_the_stored_frames_toward_the_next_keyframe(
     tmp_path: Path,
 ) -> None:
-    from rvaf_core.dataset import DatasetWriter
     from rvaf_core.types import KeyframeAction
     from rvaf_model.training.data import STEP_SCALE, load_samples
 
-    from .conftest import BOUNDS, CAMERAS, SIZE, synthetic_observation
+    from .conftest import BOUNDS, synthetic_observation, synthetic_writer
 
-    writer = DatasetWriter(
-        tmp_path / "data",
-        creator="tests",
-        cameras=[c.name for c in CAMERAS],
-        image_size=(SIZE, SIZE),
-        scene_bounds=BOUNDS,
-        tasks={"reach_box": 1},
-        config={},
-    )
+    writer = synthetic_writer(tmp_path / "data", variations=1)
     boxes = [np.array([0.3 + 0.05 * i, 0.0]) for i in range(5)]
     frames = [synthetic_observation(xy, (220, 30, 30)) for xy in boxes]
     up = np.array([0.0, 0.0, 0.0, 1.0])

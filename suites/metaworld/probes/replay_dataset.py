@@ -65,7 +65,8 @@ def main() -> None:
     for task, runs in solved.items():
         print(f"| {task} | {len(runs)} | {keyframes[task]:.1f} | {100 * rates[task]:.0f} |")
     mean = sum(rates.values()) / len(rates)
-    print(f"| **mean over {len(rates)} tasks** | | **{100 * mean:.1f}** |")
+    mean_keyframes = sum(keyframes.values()) / len(keyframes)
+    print(f"| **mean over {len(rates)} tasks** | | {mean_keyframes:.1f} | **{100 * mean:.1f}** |")
     if args.json is not None:
         write_json_atomic(
             args.json,

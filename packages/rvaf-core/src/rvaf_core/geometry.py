@@ -52,6 +52,13 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
+    """The angle (radians, in [0, π]) of the rotation between quaternions ``q_a`` and ``q_b``
+    (x, y, z, w)."""
+    relative = quat_to_matrix(q_a).T @ quat_to_matrix(q_b)
+    return float(np.arccos(np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0)))
+
+
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation matrix → quaternion (x, y, z, w) with w ≥ 0.
 

@@ -13,16 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from rvaf_core.geometry import quat_to_matrix
+from rvaf_core.geometry import rotation_angle
 
 # Two keyframes with one gripper state whose tool positions are this close (metres) repeat one
 # action, unless a recorder says otherwise (Meta-World's ``RecordConfig.merge_tolerance``).
 POSITION_TOLERANCE = 0.005
-
-
-def _rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
-    relative = quat_to_matrix(q_a).T @ quat_to_matrix(q_b)
-    return float(np.arccos(np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0)))
 
 
 def repeated_keyframe_runs(
@@ -52,7 +47,7 @@ def repeated_keyframe_runs(
             same = (
                 bool(gripper_open[last]) == bool(gripper_open[keyframe])
                 and np.linalg.norm(positions[last] - positions[keyframe]) <= position_tolerance
-                and _rotation_angle(quaternions[last], quaternions[keyframe]) <= angle_tolerance
+                and rotation_angle(quaternions[last], quaternions[keyframe]) <= angle_tolerance
             )
             if same:
                 runs[-1] = (first, keyframe)

@@ -26,12 +26,7 @@ import itertools
 
 import numpy as np
 
-from rvaf_core.geometry import quat_to_matrix
-
-
-def _rotation_angle(q_a: np.ndarray, q_b: np.ndarray) -> float:
-    relative = quat_to_matrix(q_a).T @ quat_to_matrix(q_b)
-    return float(np.arccos(np.clip((np.trace(relative) - 1.0) / 2.0, -1.0, 1.0)))
+from rvaf_core.geometry import rotation_angle
 
 
 def distance_to_segment(point: np.ndarray, start: np.ndarray, end: np.ndarray) -> float:
@@ -61,8 +56,8 @@ def _keep_off_path(
     for index in range(first + 1, last):
         distance = distance_to_segment(positions[index], positions[first], positions[last])
         turned = min(
-            _rotation_angle(quaternions[index], quaternions[first]),
-            _rotation_angle(quaternions[index], quaternions[last]),
+            rotation_angle(quaternions[index], quaternions[first]),
+            rotation_angle(quaternions[index], quaternions[last]),
         )
         if turned > angle_tolerance:
             distance = np.inf  # a turn the segment would not make: keep it

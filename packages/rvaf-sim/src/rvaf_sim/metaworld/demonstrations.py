@@ -365,6 +365,8 @@ def between_steps(stream: ExpertStream, steps: Sequence[int], count: int) -> lis
     motion toward it whose frames may stand for "on the way there": after the previous keyframe
     (or the reset), with the mocap still at least ``BETWEEN_MIN_FRACTION`` of the motion and
     ``BETWEEN_MIN_DISTANCE`` away from the keyframe's, evenly spread over those steps."""
+    if count == 0:
+        return [[] for _ in steps]
     chosen: list[list[int]] = []
     start_position = np.asarray(stream.initial.mocap_pos[0], dtype=np.float64)
     previous = 0
@@ -377,7 +379,7 @@ def between_steps(stream: ExpertStream, steps: Sequence[int], count: int) -> lis
             for t in range(previous + 1, step)
             if np.linalg.norm(stream.steps[t - 1].mocap_position - goal) >= needed
         ]
-        if count and candidates:
+        if candidates:
             picks = np.linspace(0, len(candidates) - 1, min(count, len(candidates)))
             chosen.append(sorted({candidates[p] for p in picks.round().astype(int).tolist()}))
         else:
