@@ -39,6 +39,20 @@ def test_every_camera_backprojects_the_puck_onto_the_puck(episode):
         assert distances.max() < 0.04, (name, distances.max())
 
 
+def test_reachs_goal_marker_is_in_the_point_cloud():
+    """reach's goal is a drawn site in mid-air, not a geom: its pixels must carry its own
+    depth, or the policy sees a red patch with no point behind it."""
+    with MetaWorldEpisode("reach", SEED) as ep:
+        observation = ep.observe()
+        goal = np.array(ep.env._target_pos)
+    seen_by = 0
+    for frame in observation.cameras.values():
+        points, valid = backproject(frame.depth, frame.camera)
+        near = np.linalg.norm(points - goal, axis=-1) < 0.025  # the marker's radius is 2 cm
+        seen_by += int((near & valid).sum() >= 2)
+    assert seen_by >= 3, f"the goal marker is in the cloud of only {seen_by} cameras"
+
+
 def test_the_hand_camera_moves_with_the_hand_and_its_extrinsics_follow():
     with MetaWorldEpisode("reach", SEED) as ep:
         before = ep.observe().cameras["gripperPOV"].camera.extrinsics

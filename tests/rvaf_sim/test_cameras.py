@@ -93,3 +93,39 @@ def test_rendering_runs_headless_through_egl() -> None:
 
     assert os.environ.get("MUJOCO_GL") in ("egl", "osmesa")
     assert mujoco.__version__
+
+
+# A table, and above it a drawn site with no geom: Meta-World's goal markers are such sites.
+_MARKER_SCENE = """
+<mujoco>
+  <worldbody>
+    <camera name="above" pos="0 0 1" xyaxes="1 0 0 0 1 0" fovy="40"/>
+    <geom name="table" type="box" size="0.5 0.5 0.01" rgba="0.6 0.5 0.4 1"/>
+    <body name="holder" pos="0 0 0.4">
+      <site name="marker" type="sphere" size="0.05" rgba="1 0 0 1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_a_drawn_site_is_geometry_in_the_depth_and_the_segmentation() -> None:
+    """A site the RGB shows (a goal marker) has its own depth and its body's label, on both
+    rendering paths; otherwise its colour would be dropped from the point cloud."""
+    model = mujoco.MjModel.from_xml_string(_MARKER_SCENE)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with MultiCameraRenderer(model, ["above"], 32, 32) as renderer:
+        frame = renderer.render(data)["above"]
+        cheap = renderer.render(data, segmentation=False)["above"]
+    holder = model.body("holder").id
+    marker = frame.segmentation == holder
+    assert marker.sum() > 5, "the marker is not drawn"
+    points, valid = backproject(frame.depth, frame.camera)
+    assert valid[marker].all()
+    centre = data.site("marker").xpos
+    distance = np.linalg.norm(points[marker] - centre, axis=-1)
+    assert distance.max() <= 0.05 + 0.003  # on the sphere, not on the table 0.4 m below
+    red = frame.rgb[marker].astype(int)
+    assert (red[:, 0] > red[:, 1:].max(axis=1) + 30).all()  # and these are the red pixels
+    np.testing.assert_array_equal(cheap.depth, frame.depth)

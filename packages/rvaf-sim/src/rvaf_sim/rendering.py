@@ -55,8 +55,11 @@ class MultiCameraRenderer:
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
                 raise KeyError(f"the model has no camera named {name!r}")
         self._renderer = mujoco.Renderer(model, height, width)
-        # Segmentation ids are geoms; the project labels pixels by body (one id per object).
+        # Segmentation ids are geoms and sites; the project labels pixels by body (one id per
+        # object). A site drawn in the RGB (Meta-World's goal markers) is geometry in the depth
+        # too, or its colour would have no point in the cloud.
         self._geom_body = model.geom_bodyid.astype(np.int32)
+        self._site_body = model.site_bodyid.astype(np.int32)
 
     def close(self) -> None:
         self._renderer.close()
@@ -94,10 +97,13 @@ class MultiCameraRenderer:
             renderer.enable_segmentation_rendering()
             seg_raw = self._render(data, camera)
             renderer.disable_segmentation_rendering()
-            is_geom = (seg_raw[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & (seg_raw[..., 0] >= 0)
+            ids, kinds = seg_raw[..., 0], seg_raw[..., 1]
+            is_geom = (kinds == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0)
+            is_site = (kinds == int(mujoco.mjtObj.mjOBJ_SITE)) & (ids >= 0)
             labels = np.full(seg_raw.shape[:2], BACKGROUND_ID, dtype=np.int32)
-            labels[is_geom] = self._geom_body[seg_raw[..., 0][is_geom]]
-            depth[~is_geom] = 0.0  # the far plane is not a reading
+            labels[is_geom] = self._geom_body[ids[is_geom]]
+            labels[is_site] = self._site_body[ids[is_site]]
+            depth[~(is_geom | is_site)] = 0.0  # the far plane is not a reading
             params = mujoco_camera_params(self.model, data, camera, self.width, self.height)
             frames[camera] = CameraFrame(camera=params, rgb=rgb, depth=depth, segmentation=labels)
         return frames

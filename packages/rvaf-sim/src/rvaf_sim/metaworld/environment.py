@@ -133,6 +133,7 @@ class MetaWorldEpisode:
 
     # -- observing ----------------------------------------------------------------------
     def observe(self, *, segmentation: bool = True) -> Observation:
+        self._place_goal_markers()
         frames = self.renderer.render(self.data, segmentation=segmentation)
         return Observation(
             cameras=frames,
@@ -142,6 +143,14 @@ class MetaWorldEpisode:
             # the simulated clock from the episode's first frame (docs/ARCHITECTURE.md, time)
             timestamp=float(self.data.time) - self.start_time,
         )
+
+    def _place_goal_markers(self) -> None:
+        """Draw the instance's goal markers where its goals are. Meta-World moves its target
+        sites (reach's goal, the plates' and the doors' targets) in ``data`` after each step;
+        its reset and any ``mj_forward`` (a restored state) leave them where the model put
+        them, so a frame rendered then would show the marker of another instance."""
+        for name, position in self.env._target_site_config:
+            self.env._set_pos_site(name, position)
 
     def close(self) -> None:
         self.renderer.close()
