@@ -95,12 +95,9 @@ def main() -> None:
             f"{np.median([r['expert_keyframes'] for r in task_rows]):.0f} |"
         )
     if args.json is not None:
+        settings = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
         write_json_atomic(
-            args.json,
-            {
-                "config": vars(args) | {"results": str(args.results), "json": str(args.json)},
-                "episodes": rows,
-            },
+            args.json, {"config": settings, "episodes": rows}, "the policy-vs-expert rows"
         )
 
 
