@@ -99,6 +99,7 @@ def test_eval_on_the_validation_split(quickstart_run: tuple[Path, str], tmp_path
     result = rvaf_ok(
         "eval", "--checkpoint", checkpoint, "--tasks", "reach_target", "--episodes", "1",
         "--runs", "1", "--max-steps", "1", "--split", "val", "--out", str(tmp_path / "eval"),
+        "--grid-refinement", "2", "--stage2-passes", "2",  # decoding options, as a user tries them
         timeout=600,
     )  # fmt: skip
     assert "unseen val episodes" in result.stdout

@@ -67,3 +67,30 @@ def test_the_policy_latency_benchmark_prints_both_attentions() -> None:
     out = _run("bench_policy_latency.py", "--preset", "tiny", "--reps", 1)
     assert "| amp |" in out
     assert "| standard |" in out
+
+
+@pytest.mark.slow
+def test_the_training_fit_reports_every_sample_of_the_chosen_tasks(
+    dataset: Path, tmp_path: Path
+) -> None:
+    import json
+
+    from rvaf_core.dataset import Dataset
+    from rvaf_model.checkpoint.directory import save_checkpoint
+    from rvaf_model.config import tiny
+    from rvaf_model.network.model import RVAFModel
+
+    config = tiny()
+    save_checkpoint(tmp_path / "ckpt", config, RVAFModel(config, 384))  # MiniLM's width
+    out = _run(
+        "training_fit.py", dataset, tmp_path / "ckpt", "--tasks", "reach_target",
+        "--grid-refinement", 2, "--json", tmp_path / "fit.json",
+    )  # fmt: skip
+    assert "| reach_target |" in out
+    errors = json.loads((tmp_path / "fit.json").read_text())["errors_m"]["reach_target"]
+    data = Dataset(dataset)
+    samples = sum(len(data.load_episode(t, i).keyframe_actions) for t, i in data.episodes())
+    assert len(errors["first"]) == 2  # one first keyframe per episode
+    assert len(errors["first"]) + len(errors["later"]) == samples
+    assert len(errors["stage1"]) == samples  # the tiny preset is coarse-to-fine
+    assert all(e >= 0 for e in errors["stage1"])

@@ -96,6 +96,12 @@ class RVAFConfig:
     rotation_bins: int = 72  # per Euler axis: 5° bins
     heatmap_sigma: float = 1.5  # pixels, Gaussian translation target
     grid_resolution: int = 32  # cube grid per axis for heatmap → 3D point
+    # Decoding only: after the best grid point, a finer lattice of this many steps per grid
+    # cell, ±1 cell around it, is searched on the same heatmaps (1 = the grid point as is).
+    grid_refinement: int = 1
+    # Decoding only: stage 2 runs this many times, each around the previous pass's point (1 =
+    # once, around stage 1's point, as in training).
+    stage2_passes: int = 1
     # --- loss (eq. 10) ------------------------------------------------------------------
     cmrr_weight: float = 0.01  # α2
     # --- training -----------------------------------------------------------------------
@@ -144,7 +150,15 @@ class RVAFConfig:
             fail("text_encoder", "'minilm' or 'clip'")
         if self.text_encoder == "clip" and not self.clip_weights:
             fail("clip_weights", "a directory of CLIP weights when text_encoder='clip'")
-        for name in ("max_points", "text_tokens", "batch_size", "steps", "grid_resolution"):
+        for name in (
+            "max_points",
+            "text_tokens",
+            "batch_size",
+            "steps",
+            "grid_resolution",
+            "grid_refinement",
+            "stage2_passes",
+        ):
             if getattr(self, name) < 1:
                 fail(name, "≥ 1")
         for name in ("learning_rate", "heatmap_sigma"):

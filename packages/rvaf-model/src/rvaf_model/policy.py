@@ -56,9 +56,13 @@ class RVAFPolicy:
         directory: Path | str,
         device: str = "cpu",
         encoder_weights: Path | str | None = None,
+        grid_refinement: int | None = None,
+        stage2_passes: int | None = None,
     ) -> RVAFPolicy:
         """``encoder_weights``: RVAF++ only, where SAM2's base weights are now, in place of the
-        location the checkpoint remembers (``config.sam2.weights``)."""
+        location the checkpoint remembers (``config.sam2.weights``). ``grid_refinement`` and
+        ``stage2_passes``: the decoding's settings (``RVAFConfig``) in place of the
+        checkpoint's; they change no weight."""
         # Everything about the checkpoint's files is checked before the text encoder and the
         # model are built (seconds, and progress output), so a damaged one is refused at once.
         config = load_config(Path(directory))
@@ -69,6 +73,10 @@ class RVAFPolicy:
                 raise CheckpointError(f"{directory} is not RVAF++: it has no SAM2 encoder to load")
             sam2 = dataclasses.replace(config.sam2, weights=str(encoder_weights))
             config = dataclasses.replace(config, sam2=sam2)
+        decoding = {"grid_refinement": grid_refinement, "stage2_passes": stage2_passes}
+        chosen = {name: value for name, value in decoding.items() if value is not None}
+        if chosen:
+            config = dataclasses.replace(config, **chosen)
         encoder = make_text_encoder(
             config.text_encoder,
             clip_weights=config.clip_weights,

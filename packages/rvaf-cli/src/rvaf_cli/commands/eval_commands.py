@@ -68,6 +68,25 @@ def eval_command(
             "policy served to it on loopback; one run per instance).",
         ),
     ] = "rvaf",
+    grid_refinement: Annotated[
+        int | None,
+        typer.Option(
+            "--grid-refinement",
+            min=1,
+            help="Decode each stage's point on a lattice this many times finer than the "
+            "checkpoint's grid, around its best grid point (1: the grid point; default: the "
+            "checkpoint's setting).",
+        ),
+    ] = None,
+    stage2_passes: Annotated[
+        int | None,
+        typer.Option(
+            "--stage2-passes",
+            min=1,
+            help="Run stage 2 this many times, each around the previous pass's point (1: once, "
+            "as in training; default: the checkpoint's setting).",
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a checkpoint on unseen episodes: success mean ± std per task over runs."""
     if suite == "metaworld":
@@ -83,6 +102,8 @@ def eval_command(
             save_predictions,
             device,
             encoder_weights,
+            grid_refinement,
+            stage2_passes,
         )
         return
     if suite != "rvaf":
@@ -123,7 +144,11 @@ def eval_command(
         config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, rig=rig))
     with refused(CheckpointError, Sam2WeightsError):
         policy = RVAFPolicy.from_checkpoint(
-            checkpoint, device=device, encoder_weights=encoder_weights
+            checkpoint,
+            device=device,
+            encoder_weights=encoder_weights,
+            grid_refinement=grid_refinement,
+            stage2_passes=stage2_passes,
         )
     evaluated: object = policy
     if save_predictions:  # the heatmaps and views come from the policy, attention from here
@@ -171,6 +196,8 @@ def _eval_metaworld(
     save_predictions: bool,
     device: str,
     encoder_weights: Path | None,
+    grid_refinement: int | None,
+    stage2_passes: int | None,
 ) -> None:
     from rvaf_cli.errors import refused
     from rvaf_cli.workflows.metaworld_suite import MetaWorldSuiteError, evaluate_metaworld_policy
@@ -201,7 +228,11 @@ def _eval_metaworld(
     device, cameras = _device_and_cameras(device, out, checkpoint)
     with refused(CheckpointError, Sam2WeightsError):
         policy = RVAFPolicy.from_checkpoint(
-            checkpoint, device=device, encoder_weights=encoder_weights
+            checkpoint,
+            device=device,
+            encoder_weights=encoder_weights,
+            grid_refinement=grid_refinement,
+            stage2_passes=stage2_passes,
         )
     with refused(MetaWorldSuiteError, ConnectionError):
         status = evaluate_metaworld_policy(

@@ -27,7 +27,7 @@ from rvaf_model.encoders.sam2_encoder import Sam2Features, Sam2ImageEncoder
 from rvaf_model.geometry.renderer import RGB, VirtualViewRenderer
 from rvaf_model.network.action_head import ActionHead, ActionLogits
 from rvaf_model.network.batch import Batch
-from rvaf_model.network.heatmap_point import cube_grid, heatmap_scores
+from rvaf_model.network.heatmap_point import cube_grid, heatmap_scores, refine_on_lattice
 from rvaf_model.network.losses import rotation_loss, translation_loss
 from rvaf_model.network.stage_network import StageNetwork
 from rvaf_model.network.targets import gaussian_heatmaps
@@ -151,14 +151,27 @@ class RVAFModel(nn.Module):
         center = None
         heatmaps_out, points_out = [], []
         features = pixels = point = None
-        for index, stage in enumerate(self.stages):
-            if index == 1:
+        # With coarse_to_fine, stage 2 may run again around its own answer (stage2_passes).
+        schedule = list(self.stages) + [self.stages[-1]] * (
+            config.stage2_passes - 1 if config.coarse_to_fine else 0
+        )
+        for index, stage in enumerate(schedule):
+            if index >= 1:
                 center = point
             heatmaps, features = self._run_stage(stage, batch, center)
             grid = self.grid.to(heatmaps.device)[None].expand(b, -1, -1)  # in this stage's frame
             grid_pixels = self.grid_pixels.to(heatmaps.device).expand(b, -1, -1, -1)
             scores = heatmap_scores(heatmaps, grid_pixels, config.image_size)
             local = grid[torch.arange(b), scores.argmax(dim=1)]  # (b, 3)
+            if config.grid_refinement > 1:
+                local = refine_on_lattice(
+                    heatmaps,
+                    local,
+                    self.renderer.project,  # the stage's own frame, as for the grid
+                    config.image_size,
+                    cell=2.0 / config.grid_resolution,
+                    subdivisions=config.grid_refinement,
+                )
             point = local if center is None else center + local / config.zoom
             pixels = self._project(point[:, None], center)[:, :, 0]
             heatmaps_out.append(torch.softmax(heatmaps.flatten(2), -1).view_as(heatmaps))
