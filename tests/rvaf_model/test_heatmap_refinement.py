@@ -85,29 +85,31 @@ def test_refinement_is_off_by_default_and_validated() -> None:
         dataclasses.replace(tiny(), grid_refinement=0)
 
 
-def test_the_model_moves_its_point_by_at_most_one_cell_per_stage(random_batch) -> None:
+def _predictions_with(random_batch, **decoding: int):
+    """The tiny model's predictions with its default decoding and with ``decoding``, from the
+    same weights on the same batch."""
     config = tiny()
     torch.manual_seed(0)
     plain = RVAFModel(config, TEXT_DIM).eval()
-    refined = RVAFModel(dataclasses.replace(config, grid_refinement=4), TEXT_DIM).eval()
-    refined.load_state_dict(plain.state_dict())
+    changed = RVAFModel(dataclasses.replace(config, **decoding), TEXT_DIM).eval()
+    changed.load_state_dict(plain.state_dict())
     batch = random_batch(config)
-    a, b = plain.predict(batch), refined.predict(batch)
+    return config, plain.predict(batch), changed.predict(batch)
+
+
+def test_the_model_moves_its_point_by_at_most_one_cell_per_stage(random_batch) -> None:
+    config, a, b = _predictions_with(random_batch, grid_refinement=4)
     cell = 2.0 / config.grid_resolution
-    # Stage 1 moves by ≤ 1 cell; stage 2 zooms around its own (moved) centre.
+    # Stage 1 moves by ≤ 1 grid cell; stage 2 stays in its zoomed cube around stage 1's point
+    # (its refinement may reach one cell of the zoomed grid beyond the outermost grid point).
     assert torch.all((a.stage_points[0] - b.stage_points[0]).abs() <= cell + 1e-6)
-    bound = cell + cell + cell / config.zoom
-    assert torch.all((a.position - b.position).abs() <= bound + 1e-6)
+    reach = (1.0 - cell / 2 + cell) / config.zoom
+    assert torch.all((b.position - b.stage_points[0]).abs() <= reach + 1e-6)
+    assert not torch.equal(a.position, b.position)  # the lattice did move the answer
 
 
 def test_a_second_stage_two_pass_runs_around_the_first_passs_point(random_batch) -> None:
-    config = tiny()
-    torch.manual_seed(0)
-    once = RVAFModel(config, TEXT_DIM).eval()
-    twice = RVAFModel(dataclasses.replace(config, stage2_passes=2), TEXT_DIM).eval()
-    twice.load_state_dict(once.state_dict())
-    batch = random_batch(config)
-    a, b = once.predict(batch), twice.predict(batch)
+    config, a, b = _predictions_with(random_batch, stage2_passes=2)
     assert len(a.stage_points) == 2
     assert len(b.stage_points) == 3
     # The first two stages are the same computation; the extra pass stays within its zoomed
