@@ -93,4 +93,5 @@ def test_the_training_fit_reports_every_sample_of_the_chosen_tasks(
     assert len(errors["first"]) == 2  # one first keyframe per episode
     assert len(errors["first"]) + len(errors["later"]) == samples
     assert len(errors["stage1"]) == samples  # the tiny preset is coarse-to-fine
-    assert all(e >= 0 for e in errors["stage1"])
+    assert len(errors["stage1_outside"]) == samples
+    assert set(errors["stage1_outside"]) <= {0.0, 1.0}
