@@ -12,6 +12,7 @@ directory replace. Everything starts from a copy of a real `rvaf collect` datase
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -24,6 +25,7 @@ import pytest
 
 from rvaf_core.dataset import Dataset, DatasetError, DatasetWriter
 from rvaf_model.config import tiny
+from rvaf_model.geometry.point_cloud import cube_to_base
 from rvaf_model.training.data import load_samples
 
 TASK = "reach_target"
@@ -161,12 +163,33 @@ def test_a_damaged_manifest_is_named(data: Path, damage, match: str) -> None:
 # ------------------------------------------------------------- training data is checked
 
 
-def test_other_scene_bounds_are_refused_by_training(data: Path) -> None:
+def test_a_model_cube_reaching_outside_the_recorded_one_is_refused(data: Path) -> None:
     info = json.loads((data / "dataset.json").read_text())
     info["scene_bounds"] = [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]
     (data / "dataset.json").write_text(json.dumps(info))
-    with pytest.raises(DatasetError, match=r"scene_bounds \[-0.3, .* differ from the model"):
+    with pytest.raises(DatasetError, match=r"reach outside the dataset's \[-0.3, -0.5, 0.6"):
         load_samples(data, tiny(), progress=False)
+
+
+def test_a_model_cube_inside_the_recorded_one_crops_the_same_samples(data: Path) -> None:
+    wide = load_samples(data, tiny(), progress=False)
+    targets = np.array([s.target_position for s in wide])  # cube units of the recorded cube
+    bounds = np.asarray(tiny().scene_bounds)
+    metres = cube_to_base(targets.astype(np.float64), bounds)
+    low, high = metres.min(0) - 0.05, metres.max(0) + 0.05
+    side = float((high - low).max())
+    centre = (low + high) / 2
+    tight_bounds = (*(centre - side / 2), *(centre + side / 2))
+    assert side < float(bounds[3] - bounds[0])  # a real crop
+    tight = load_samples(
+        data, dataclasses.replace(tiny(), scene_bounds=tight_bounds), progress=False
+    )
+    assert len(tight) == len(wide)
+    again = cube_to_base(
+        np.array([s.target_position for s in tight], dtype=np.float64), tight_bounds
+    )
+    np.testing.assert_allclose(again, metres, atol=1e-5)  # the same targets in the new cube
+    assert all(np.abs(s.points).max() <= 1.0 for s in tight)  # the cloud cropped to it
 
 
 def test_a_target_outside_the_scene_bounds_is_named(data: Path, rerecord_digests) -> None:

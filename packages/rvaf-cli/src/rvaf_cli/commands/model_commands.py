@@ -123,7 +123,7 @@ def train_command(
 
 def _scene_bounds_of_the_data(config: RVAFConfig, data: Path, overrides: list[str]) -> RVAFConfig:
     """``config`` in the scene cube the dataset was recorded in (its ``dataset.json``), unless
-    ``--set scene_bounds=…`` chose one (which training then checks against the dataset's). A
+    ``--set scene_bounds=…`` chose one (training checks that it lies inside the dataset's). A
     dataset from the bridge or from Meta-World has its own cube; the presets hold the rvaf
     suite's."""
     import dataclasses

@@ -7,10 +7,10 @@ sample. Point clouds are fused and cropped once
 (``geometry.point_cloud.fuse_observation``) and subsampled to ``max_points`` with a generator
 seeded by the sample's position, so a dataset always gives the same samples.
 
-The model's cube is the config's ``scene_bounds``: a dataset recorded with other bounds is
-refused (its points would be cropped and its targets mapped to a cube they were not recorded
-in), and so is a target outside the bounds (its translation heatmap would be all zero, a
-sample that teaches nothing but noise). Failed demonstrations (``success`` false in
+The model's cube is the config's ``scene_bounds``: it must lie inside the cube the dataset was
+recorded in (a tighter one is a crop of the same scene; one reaching outside it is refused),
+and a target outside the model's cube is refused too (its translation heatmap would be all
+zero, a sample that teaches nothing but noise). Failed demonstrations (``success`` false in
 ``episode.json``) are left out unless asked for, and how many were is logged.
 """
 
@@ -101,19 +101,28 @@ def make_sample(
 
 
 def check_scene_bounds(dataset: Dataset, config: RVAFConfig) -> None:
-    """``DatasetError`` unless the dataset was recorded in the config's scene bounds.
+    """``DatasetError`` unless the config's scene cube lies inside the cube the dataset was
+    recorded in.
 
-    Refused rather than warned about: with other bounds every point cloud is cropped to a box
-    it was not recorded in and every target lands elsewhere in the cube, which trains a model
-    that looks fine in its loss curve and fails on the robot.
+    The dataset stores camera images and base-frame targets, so a model cube inside the
+    recorded one is a crop of the same scene (a tighter cube gives each object more pixels).
+    A cube reaching outside it is refused rather than warned about: there the recorder vouched
+    for nothing (other data's clouds, the robot's own body), and a model trained on it looks
+    fine in its loss curve and fails on the robot. A target outside the model's cube is
+    refused sample by sample (``check_target``).
     """
     recorded = np.asarray(dataset.scene_bounds, dtype=np.float64)
     model = np.asarray(config.scene_bounds, dtype=np.float64)
-    if not np.allclose(recorded, model, rtol=0.0, atol=1e-9):
+    tolerance = 1e-9
+    inside = np.all(model[:3] >= recorded[:3] - tolerance) and np.all(
+        model[3:] <= recorded[3:] + tolerance
+    )
+    if not inside:
         raise DatasetError(
-            f"{dataset.root / DATASET_JSON}: scene_bounds {recorded.tolist()} differ from the "
-            f"model config's {model.tolist()}; train with a config whose scene_bounds are the "
-            "dataset's (dataclasses.replace(config, scene_bounds=...))"
+            f"{dataset.root / DATASET_JSON}: the model config's scene_bounds {model.tolist()} "
+            f"reach outside the dataset's {recorded.tolist()}; train with a cube inside the "
+            "dataset's (dataclasses.replace(config, scene_bounds=...), rvaf train --set "
+            "scene_bounds=[...])"
         )
 
 
