@@ -125,10 +125,22 @@ class StackBlocks(Task):
             below = found
         return True
 
+    def stacking_order(self, sim: TaskSimulation) -> list[str]:
+        """The named colour's blocks in the order the expert stacks them: nearest to the
+        target patch first. The three look alike, so the order must follow from what the
+        cameras see; taking them by index instead made the demonstrations' first block a
+        coin toss among three (docs/results.md, "The whole suite in a workspace crop")."""
+        patch_xy = sim.body_pose("target")[:2, 3]
+        return sorted(
+            self.target_names(),
+            key=lambda name: float(np.linalg.norm(sim.body_pose(name)[:2, 3] - patch_xy)),
+        )
+
     def expert(self, sim: TaskSimulation) -> Iterator[KeyframeAction]:
         patch = sim.body_pose("target")
         base_xy, base_yaw = patch[:2, 3], _yaw(patch)
-        for level, name in enumerate(self.target_names()[: self.count]):
+        order = self.stacking_order(sim)
+        for level, name in enumerate(order[: self.count]):
             pose = sim.body_pose(name)
             yaw = grasp_yaw(_yaw(pose))
             centre = pose[:3, 3]
@@ -140,7 +152,7 @@ class StackBlocks(Task):
             lifted = np.array([*centre[:2], top + CARRY_CLEARANCE + 2 * BLOCK_HALF + GRASP_DEPTH])
             yield top_down_action(lifted, yaw, gripper_open=False, ignore_collisions=False)
             if level > 0:  # stack on the block below as it stands now
-                below = sim.body_pose(self.target_names()[level - 1])
+                below = sim.body_pose(order[level - 1])
                 base_xy, base_yaw = below[:2, 3], _yaw(below)
             held_yaw = _yaw(sim.body_pose(name))
             options = [base_yaw + k * np.pi / 2 for k in range(4)]
@@ -155,7 +167,9 @@ class StackBlocks(Task):
             yield KeyframeAction(retreat, quat, gripper_open=True, ignore_collisions=True)
 
     def relevant_bodies(self) -> tuple[str, ...]:
-        return ("target", *self.target_names()[: self.count])
+        # Every block of the named colour: the instruction is about them all, whichever of
+        # them end up in the stack.
+        return ("target", *self.target_names())
 
 
 def _yaw(pose: np.ndarray) -> float:
