@@ -108,6 +108,27 @@ def test_training_takes_the_scene_cube_the_dataset_was_recorded_in(tmp_path):
     assert kept is chosen
 
 
+def test_the_configs_default_cube_is_the_rvaf_scenes():
+    # The CLI recognises data of the rvaf scene by this default (a crop rule depends on it).
+    from rvaf_model.config import RVAFConfig
+    from rvaf_sim.scene import SCENE_BOUNDS
+
+    assert tuple(RVAFConfig().scene_bounds) == tuple(SCENE_BOUNDS)
+
+
+def test_a_preset_cube_cropping_the_rvaf_scene_is_kept_only_for_rvaf_scene_data(tmp_path):
+    rvaf_scene = tiny().scene_bounds
+    crop = (0.18, -0.32, -0.05, 0.82, 0.32, 0.59)
+    config = dataclasses.replace(tiny(), scene_bounds=crop)
+    in_the_rvaf_scene = write_recording(tmp_path / "rvaf", episodes=1, scene_bounds=rvaf_scene)
+    assert _scene_bounds_of_the_data(config, in_the_rvaf_scene, []) is config
+    # Another recorder's cube holds the crop too, but it is not the scene the crop was made
+    # for: its own cube is taken.
+    elsewhere = write_recording(tmp_path / "other", episodes=1, scene_bounds=(-1, -1, -1, 1, 1, 1))
+    taken = _scene_bounds_of_the_data(config, elsewhere, [])
+    assert tuple(taken.scene_bounds) == (-1.0, -1.0, -1.0, 1.0, 1.0, 1.0)
+
+
 @pytest.mark.slow
 def test_collect_train_and_eval_on_metaworld_from_the_workspace(tmp_path):
     data, run, results = tmp_path / "data", tmp_path / "run", tmp_path / "eval"

@@ -6,6 +6,7 @@ camera. On the test path through ``[tool.pytest.ini_options] pythonpath``."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,14 +54,16 @@ def _motion(frames: int) -> tuple[np.ndarray, np.ndarray]:
     return joints, opening
 
 
-def write_recording(out: Path, episodes: int = 2, frames: int = 40) -> Path:
+def write_recording(
+    out: Path, episodes: int = 2, frames: int = 40, scene_bounds: Sequence[float] = BOUNDS
+) -> Path:
     """A dataset as a real recording stores it: every 20 Hz frame, epoch times."""
     writer = DatasetWriter(
         out,
         creator="tests",
         cameras=CAMERAS,
         image_size=(H, W),
-        scene_bounds=BOUNDS,
+        scene_bounds=scene_bounds,
         tasks={"stack_cups": 2, "wipe": 1},
         config={"note": "recording-like"},
     )

@@ -122,18 +122,30 @@ def train_command(
 
 
 def _scene_bounds_of_the_data(config: RVAFConfig, data: Path, overrides: list[str]) -> RVAFConfig:
-    """``config`` in the scene cube the dataset was recorded in (its ``dataset.json``), unless
-    ``--set scene_bounds=…`` chose one (training checks that it lies inside the dataset's). A
-    dataset from the bridge or from Meta-World has its own cube; the presets hold the rvaf
-    suite's."""
+    """``config`` in the scene cube of the dataset (its ``dataset.json``), or in the config's
+    own cube where that was chosen for this data: by ``--set scene_bounds=…``, or by a preset
+    whose cube is a crop of the rvaf scene's (the ``suite`` preset's) when the data were
+    recorded in the rvaf scene. A dataset from the bridge or from Meta-World has its own cube;
+    training checks that the result lies inside the dataset's either way."""
     import dataclasses
 
+    import numpy as np
+
     from rvaf_core.dataset import Dataset
+    from rvaf_model.config import RVAFConfig as Config
 
     if any(o.partition("=")[0].strip() == "scene_bounds" for o in overrides):
         return config
     recorded = tuple(float(b) for b in Dataset(data).scene_bounds)
     if recorded == tuple(config.scene_bounds):
+        return config
+    rvaf_scene = np.asarray(Config.scene_bounds, dtype=np.float64)  # the field's default
+    own = np.asarray(config.scene_bounds, dtype=np.float64)
+    crop = np.all(own[:3] >= rvaf_scene[:3]) and np.all(own[3:] <= rvaf_scene[3:])
+    if crop and np.allclose(recorded, rvaf_scene, rtol=0.0, atol=1e-9):
+        typer.echo(
+            f"scene cube: the preset's {list(config.scene_bounds)}, a crop of the rvaf scene's"
+        )
         return config
     typer.echo(
         f"scene cube from {data}: {list(recorded)} (the preset's: {list(config.scene_bounds)})"
