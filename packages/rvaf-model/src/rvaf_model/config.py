@@ -320,11 +320,21 @@ def quickstart() -> RVAFConfig:
     )
 
 
+# A 0.64 m crop of the rvaf scene's 1 m cube around the table: every keyframe of the suite's
+# 800 demonstrations lies in x 0.30–0.70, y ±0.26, z 0.02–0.35 m (runs/suite/data), so this
+# leaves 6–24 cm on every side and puts 1 cm in a pixel of a 64-px view instead of 1.56
+# (tests/rvaf_sim/test_suite_workspace.py holds the experts' keyframes inside it).
+SUITE_WORKSPACE = (0.18, -0.32, -0.05, 0.82, 0.32, 0.59)
+
+
 def suite() -> RVAFConfig:
     """The whole 8-task suite (``--tasks all``): the quickstart network with room for the
-    suite's longest instruction (push_buttons' three-colour orders: up to 19 tokens) and the
-    6000 steps the suite was first measured at (docs/results.md)."""
-    return dataclasses.replace(quickstart(), text_tokens=24, steps=6000)
+    suite's longest instruction (push_buttons' three-colour orders: up to 19 tokens), 9000
+    steps and the workspace crop ``SUITE_WORKSPACE`` (both chosen on the validation split,
+    docs/results.md)."""
+    return dataclasses.replace(
+        quickstart(), text_tokens=24, steps=9000, scene_bounds=SUITE_WORKSPACE
+    )
 
 
 def tiny() -> RVAFConfig:
