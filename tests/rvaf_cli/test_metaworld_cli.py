@@ -117,9 +117,10 @@ def test_the_configs_default_cube_is_the_rvaf_scenes():
 
 
 def test_a_preset_cube_cropping_the_rvaf_scene_is_kept_only_for_rvaf_scene_data(tmp_path):
+    from rvaf_model.config import SUITE_WORKSPACE
+
     rvaf_scene = tiny().scene_bounds
-    crop = (0.18, -0.32, -0.05, 0.82, 0.32, 0.59)
-    config = dataclasses.replace(tiny(), scene_bounds=crop)
+    config = dataclasses.replace(tiny(), scene_bounds=SUITE_WORKSPACE)
     in_the_rvaf_scene = write_recording(tmp_path / "rvaf", episodes=1, scene_bounds=rvaf_scene)
     assert _scene_bounds_of_the_data(config, in_the_rvaf_scene, []) is config
     # Another recorder's cube holds the crop too, but it is not the scene the crop was made

@@ -12,6 +12,7 @@ from rvaf_core.geometry import euler_xyz_to_matrix, make_transform
 from rvaf_core.types import CameraFrame, Observation
 from rvaf_model.geometry.point_cloud import (
     base_to_cube,
+    bounds_inside,
     cube_to_base,
     fuse_observation,
     pad_point_clouds,
@@ -159,3 +160,14 @@ def test_one_camera_fused_and_rendered_shows_the_plane_from_above() -> None:
     seen = top_depth[top_depth >= 0]
     assert seen.numel() > 0
     torch.testing.assert_close(seen, torch.full_like(seen, (1 - plane_cube_z) / 2))
+
+
+def test_a_box_is_inside_another_only_when_every_face_is() -> None:
+    outer = (-0.05, -0.5, -0.05, 0.95, 0.5, 0.95)
+    assert bounds_inside(outer, outer)  # a box holds itself
+    assert bounds_inside((0.18, -0.32, -0.05, 0.82, 0.32, 0.59), outer)
+    for face in range(6):  # one face pushed 1 cm outward is outside
+        moved = list(outer)
+        moved[face] += -0.01 if face < 3 else 0.01
+        assert not bounds_inside(moved, outer)
+        assert bounds_inside(outer, moved)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvaf_model.config import SUITE_WORKSPACE, RVAFConfig, suite
+from rvaf_model.config import SUITE_WORKSPACE, suite
 from rvaf_sim.scene import SCENE_BOUNDS
 from rvaf_sim.simulation import Simulation
 from rvaf_sim.tasks.registry import task_names
@@ -19,7 +19,6 @@ def test_the_crop_is_a_cube_inside_the_rvaf_scene() -> None:
     assert np.all(low >= np.asarray(SCENE_BOUNDS[:3]))
     assert np.all(high <= np.asarray(SCENE_BOUNDS[3:]))
     assert tuple(suite().scene_bounds) == SUITE_WORKSPACE
-    assert tuple(RVAFConfig().scene_bounds) == tuple(SCENE_BOUNDS)
 
 
 @pytest.mark.parametrize("task", task_names())

@@ -133,16 +133,16 @@ def _scene_bounds_of_the_data(config: RVAFConfig, data: Path, overrides: list[st
 
     from rvaf_core.dataset import Dataset
     from rvaf_model.config import RVAFConfig as Config
+    from rvaf_model.geometry.point_cloud import bounds_inside
 
     if any(o.partition("=")[0].strip() == "scene_bounds" for o in overrides):
         return config
     recorded = tuple(float(b) for b in Dataset(data).scene_bounds)
     if recorded == tuple(config.scene_bounds):
         return config
-    rvaf_scene = np.asarray(Config.scene_bounds, dtype=np.float64)  # the field's default
-    own = np.asarray(config.scene_bounds, dtype=np.float64)
-    crop = np.all(own[:3] >= rvaf_scene[:3]) and np.all(own[3:] <= rvaf_scene[3:])
-    if crop and np.allclose(recorded, rvaf_scene, rtol=0.0, atol=1e-9):
+    rvaf_scene = Config.scene_bounds  # the field's default: the rvaf scene's cube
+    in_the_rvaf_scene = np.allclose(recorded, rvaf_scene, rtol=0.0, atol=1e-9)
+    if in_the_rvaf_scene and bounds_inside(config.scene_bounds, rvaf_scene):
         typer.echo(
             f"scene cube: the preset's {list(config.scene_bounds)}, a crop of the rvaf scene's"
         )

@@ -38,6 +38,13 @@ def check_bounds(scene_bounds: object) -> np.ndarray:
     return bounds
 
 
+def bounds_inside(inner: object, outer: object, tolerance: float = 1e-9) -> bool:
+    """Whether the box ``inner`` lies inside the box ``outer`` (both scene bounds, metres),
+    faces within ``tolerance`` of each other counting as inside."""
+    a, b = check_bounds(inner), check_bounds(outer)
+    return bool(np.all(a[:3] >= b[:3] - tolerance) and np.all(a[3:] <= b[3:] + tolerance))
+
+
 def _float_like(result: np.ndarray, points: np.ndarray) -> np.ndarray:
     # Keep a float32 cloud float32 (the model's dtype); anything else comes back float64.
     return result.astype(np.float32) if points.dtype == np.float32 else result

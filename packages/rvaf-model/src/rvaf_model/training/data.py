@@ -31,6 +31,7 @@ from rvaf_model.config import RVAFConfig
 from rvaf_model.encoders.text_encoder import TextEncoder
 from rvaf_model.geometry.point_cloud import (
     base_to_cube,
+    bounds_inside,
     cloud_to_cube,
     fuse_observation_base,
     pad_point_clouds,
@@ -113,11 +114,7 @@ def check_scene_bounds(dataset: Dataset, config: RVAFConfig) -> None:
     """
     recorded = np.asarray(dataset.scene_bounds, dtype=np.float64)
     model = np.asarray(config.scene_bounds, dtype=np.float64)
-    tolerance = 1e-9
-    inside = np.all(model[:3] >= recorded[:3] - tolerance) and np.all(
-        model[3:] <= recorded[3:] + tolerance
-    )
-    if not inside:
+    if not bounds_inside(model, recorded):
         raise DatasetError(
             f"{dataset.root / DATASET_JSON}: the model config's scene_bounds {model.tolist()} "
             f"reach outside the dataset's {recorded.tolist()}; train with a cube inside the "
