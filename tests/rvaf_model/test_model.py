@@ -148,3 +148,11 @@ def test_a_broken_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
         load_weights(tmp_path / "ckpt", model)
     with pytest.raises(CheckpointError, match="nothing: no checkpoint: the path does not exist"):
         load_config(tmp_path / "nothing")
+
+
+def test_a_training_run_directory_names_its_checkpoint(tmp_path: Path) -> None:
+    config = tiny()
+    save_checkpoint(tmp_path / "run" / "checkpoint", config, RVAFModel(config, TEXT_DIM))
+    with pytest.raises(CheckpointError, match=r"run: a training run's directory.*run/checkpoint"):
+        load_config(tmp_path / "run")
+    assert load_config(tmp_path / "run" / "checkpoint") == config

@@ -63,6 +63,12 @@ class CheckpointFiles:
                 )
             kind = "is not a directory" if self.directory.exists() else "does not exist"
             raise CheckpointError(f"{self.directory}: no checkpoint: the path {kind}{hint}")
+        inner = self.directory / "checkpoint"
+        if not os.path.lexists(self.directory / CONFIG_FILE) and (inner / CONFIG_FILE).is_file():
+            raise CheckpointError(
+                f"{self.directory}: a training run's directory, not a checkpoint: its checkpoint "
+                f"is {inner}"
+            )
         self.manifest: Manifest | None = None
         if os.path.lexists(self.directory / MANIFEST_FILE):
             try:
