@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -92,6 +93,9 @@ def test_the_training_fit_reports_every_sample_of_the_chosen_tasks(
     samples = sum(len(data.load_episode(t, i).keyframe_actions) for t, i in data.episodes())
     assert len(errors["first"]) == 2  # one first keyframe per episode
     assert len(errors["first"]) + len(errors["later"]) == samples
+    assert len(errors["first_rotation"]) == 2
+    assert len(errors["later_rotation"]) == len(errors["later"])
+    assert all(0.0 <= turn <= np.pi for turn in errors["first_rotation"] + errors["later_rotation"])
     assert len(errors["stage1"]) == samples  # the tiny preset is coarse-to-fine
     assert len(errors["stage1_outside"]) == samples
     assert set(errors["stage1_outside"]) <= {0.0, 1.0}
