@@ -31,6 +31,8 @@ ABLATIONS = {
     "two_views": {"views": ("top", "front")},
     "five_views": {"views": ("top", "front", "right", "left", "back")},
     "deeper_wider": {"intra_depth": 2, "inter_depth": 2, "width": 64, "heads": 2},
+    "head_sees_stage1": {"head_sees_stage1": True},
+    "head_sees_stage1_two_passes": {"head_sees_stage1": True, "stage2_passes": 2},
 }
 
 
@@ -52,9 +54,31 @@ def test_every_ablation_runs_forward_backward_and_predict(name: str, random_batc
     prediction = model.predict(batch)
     assert prediction.position.shape == (2, 3)
     assert prediction.rotation_bins.shape == (2, 3)
-    assert len(prediction.heatmaps) == (2 if config.coarse_to_fine else 1)
+    assert len(prediction.heatmaps) == (1 + config.stage2_passes if config.coarse_to_fine else 1)
     v, s = len(config.views), config.image_size
     assert prediction.heatmaps[0].shape == (2, v, s, s)
+
+
+@pytest.mark.parametrize("sees_stage1", [False, True])
+def test_the_action_heads_read_stage_1_only_when_asked(sees_stage1: bool, random_batch) -> None:
+    config = dataclasses.replace(tiny(), head_sees_stage1=sees_stage1)
+    torch.manual_seed(0)
+    model = RVAFModel(config, TEXT_DIM)
+    _, metrics = model(random_batch(config))  # the parts' values; recompute rotation alone
+    batch = random_batch(config)
+    model.zero_grad()
+    features, pixels = [], []
+    for index, stage in enumerate(model.stages):
+        center = batch.target_position if index == 1 else None
+        features.append(model._run_stage(stage, batch, center)[1])
+        pixels.append(model._project(batch.target_position[:, None], center)[:, :, 0])
+    logits = model.action_head(
+        *model._head_inputs(features, pixels), model._instruction(batch), config.image_size
+    )
+    logits.rotation.sum().backward()
+    stage1_grads = [p.grad for p in model.stages[0].parameters() if p.grad is not None]
+    reached = any(float(g.abs().sum()) > 0 for g in stage1_grads)
+    assert reached == sees_stage1
 
 
 def test_overrides_change_one_field_and_name_a_wrong_one() -> None:
@@ -89,6 +113,8 @@ def test_presets_validate_and_bad_values_are_named() -> None:
         dataclasses.replace(tiny(), views=("top",))
     with pytest.raises(ValueError, match="unknown preset"):
         preset("huge")
+    with pytest.raises(ValueError, match="head_sees_stage1 must be False without coarse_to_fine"):
+        dataclasses.replace(tiny(), coarse_to_fine=False, head_sees_stage1=True)
 
 
 @pytest.mark.parametrize("angles", [(np.pi, 0.0, 0.3), (0.2, -0.4, 1.0), (-np.pi + 1e-4, 0, 0)])

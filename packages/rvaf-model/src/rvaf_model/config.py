@@ -91,6 +91,11 @@ class RVAFConfig:
     intra_then_inter: bool = True  # text joins each view's stage (RVAF); False: RVT-2 order
     coarse_to_fine: bool = True  # second stage re-rendered around the first stage's point
     zoom: float = 4.0  # stage-2 zoom scale (paper: 4 is best of 2–5)
+    # The rotation, gripper and collision head reads stage 1's features (at its point, and
+    # pooled) beside the last stage's: a zoomed crop can leave out what decides the
+    # orientation (a grasp handle 10 cm below a pre-grasp pose). False: the last stage's only
+    # (RVT-2). Needs coarse_to_fine.
+    head_sees_stage1: bool = False
     ff_multiplier: int = 4  # feed-forward hidden width / d (RVT-2: 4, after a GEGLU of 2·4d)
     dropout: float = 0.0
     rotation_bins: int = 72  # per Euler axis: 5° bins
@@ -166,6 +171,8 @@ class RVAFConfig:
                 fail(name, "> 0")
         if self.ff_multiplier < 1:
             fail("ff_multiplier", "≥ 1")
+        if self.head_sees_stage1 and not self.coarse_to_fine:
+            fail("head_sees_stage1", "False without coarse_to_fine (there is no stage 2)")
         if not 0.0 <= self.dropout < 1.0:
             fail("dropout", "in [0, 1)")
         if self.sam2 is not None:

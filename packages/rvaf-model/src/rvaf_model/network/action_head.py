@@ -3,6 +3,10 @@ view, plus each view's global max-pooled features, plus a summary of the instruc
 masked mean of its projected tokens), feed an MLP; the rotation is predicted per Euler axis in
 bins, x → y|x → z|x,y, each conditioned on the bins before it.
 
+With ``stages`` = 2 (``RVAFConfig.head_sees_stage1``) the head reads stage 1's local and
+pooled features beside the last stage's: the zoomed crop of stage 2 can leave out the object
+whose pose decides the orientation.
+
 The instruction summary is this project's addition to RVT-2's head: at the quickstart's scale
 the zoomed stage-2 crops of different tasks can look alike (a sphere in free space, a handle),
 and without it the head gave one task's orientation to another's target.
@@ -43,12 +47,15 @@ def sample_at_pixels(features: torch.Tensor, pixels: torch.Tensor, image_size: i
 
 
 class ActionHead(nn.Module):
-    def __init__(self, width: int, views: int, bins: int) -> None:
+    def __init__(self, width: int, views: int, bins: int, stages: int = 1) -> None:
+        """``stages``: how many stages' features the head reads (1: the last; 2: stage 1's
+        too)."""
         super().__init__()
         self.bins = bins
+        self.stages = stages
         hidden = 2 * width
         self.trunk = nn.Sequential(
-            nn.Linear((2 * views + 1) * width, hidden),
+            nn.Linear((2 * views * stages + 1) * width, hidden),
             nn.GELU(),
             nn.Linear(hidden, hidden),
             nn.GELU(),
@@ -61,15 +68,23 @@ class ActionHead(nn.Module):
 
     def forward(
         self,
-        features: torch.Tensor,  # (b, v, d, h, w)
-        pixels: torch.Tensor,  # (b, v, 2) where the target point projects
+        features: list[torch.Tensor],  # per stage read, (b, v, d, h, w); the last stage last
+        pixels: list[torch.Tensor],  # per stage read, (b, v, 2) where the target projects
         instruction: torch.Tensor,  # (b, d) summary of the instruction
         image_size: int,
         condition_bins: torch.Tensor | None = None,  # (b, 3) teacher forcing; None = own argmax
     ) -> ActionLogits:
-        local = sample_at_pixels(features, pixels, image_size)  # (b, v, d)
-        pooled = features.amax(dim=(-2, -1))  # (b, v, d)
-        hidden = self.trunk(torch.cat([local.flatten(1), pooled.flatten(1), instruction], dim=1))
+        if len(features) != self.stages or len(pixels) != self.stages:
+            raise ValueError(
+                f"this head reads {self.stages} stage(s); got {len(features)} feature maps "
+                f"and {len(pixels)} pixel sets"
+            )
+        parts = []
+        for stage_features, stage_pixels in zip(features, pixels, strict=True):
+            local = sample_at_pixels(stage_features, stage_pixels, image_size)  # (b, v, d)
+            pooled = stage_features.amax(dim=(-2, -1))  # (b, v, d)
+            parts += [local.flatten(1), pooled.flatten(1)]
+        hidden = self.trunk(torch.cat([*parts, instruction], dim=1))
         x = self.rot_x(hidden)
         x_bin = condition_bins[:, 0] if condition_bins is not None else x.argmax(-1)
         x_hot = F.one_hot(x_bin, self.bins).to(hidden.dtype)

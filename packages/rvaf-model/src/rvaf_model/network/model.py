@@ -2,7 +2,8 @@
 
 Stage 1 sees the whole scene; with ``coarse_to_fine`` stage 2 re-renders the cloud around
 stage 1's point (in training: the ground truth plus noise, as RVT-2) zoomed by ``zoom`` and
-refines the translation; rotation, gripper and collision come from the last stage.
+refines the translation; rotation, gripper and collision come from the last stage (and stage
+1 too with ``head_sees_stage1``).
 
 RVAF++ (``config.sam2`` set, paper §III-F): one SAM2 image encoder with LoRA
 (``Sam2ImageEncoder``) encodes the RGB of every stage's views; each stage fuses the features
@@ -60,7 +61,12 @@ class RVAFModel(nn.Module):
         if config.coarse_to_fine:
             self.stages.append(StageNetwork(config, text_dim, visual_dim))
         self.instruction_summary = nn.Linear(text_dim, config.width)
-        self.action_head = ActionHead(config.width, len(config.views), config.rotation_bins)
+        self.action_head = ActionHead(
+            config.width,
+            len(config.views),
+            config.rotation_bins,
+            stages=2 if config.head_sees_stage1 else 1,
+        )
         self.register_buffer("grid", cube_grid(config.grid_resolution), persistent=False)
         # The grid's pixels in a stage's views: in each stage's own frame the grid is the
         # same, so its projection is a constant (1, v, g, 2), computed once.
@@ -109,18 +115,23 @@ class RVAFModel(nn.Module):
         target = batch.target_position  # (b, 3)
         losses: dict[str, torch.Tensor] = {}
         center = None
-        features = pixels = None
+        features, pixels = [], []  # per stage
         for index, stage in enumerate(self.stages):
             if index == 1:
                 noise = (torch.rand_like(target) * 2 - 1) * config.stage2_location_noise
                 center = target + noise
-            heatmaps, features = self._run_stage(stage, batch, center)
-            pixels = self._project(target[:, None], center)[:, :, 0]  # (b, v, 2)
-            goal = gaussian_heatmaps(pixels, config.image_size, config.heatmap_sigma)
+            heatmaps, stage_features = self._run_stage(stage, batch, center)
+            stage_pixels = self._project(target[:, None], center)[:, :, 0]  # (b, v, 2)
+            goal = gaussian_heatmaps(stage_pixels, config.image_size, config.heatmap_sigma)
             losses[f"translation_{index + 1}"] = translation_loss(heatmaps, goal)
+            features.append(stage_features)
+            pixels.append(stage_pixels)
         condition = self._jittered(batch.rotation_bins)
         logits = self.action_head(
-            features, pixels, self._instruction(batch), config.image_size, condition
+            *self._head_inputs(features, pixels),
+            self._instruction(batch),
+            config.image_size,
+            condition,
         )
         losses["rotation"] = rotation_loss(logits.rotation, batch.rotation_bins)
         losses["gripper"] = F.cross_entropy(logits.gripper.float(), batch.gripper_open)
@@ -132,6 +143,15 @@ class RVAFModel(nn.Module):
         metrics["cmrr"] = float(cmrr.detach())
         metrics["loss"] = float(loss.detach())
         return loss, metrics
+
+    def _head_inputs(
+        self, features: list[torch.Tensor], pixels: list[torch.Tensor]
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Of the stages run (features and the target's pixels, in order), those the action
+        head reads: the last, after stage 1 with ``head_sees_stage1``."""
+        if self.config.head_sees_stage1:
+            return [features[0], features[-1]], [pixels[0], pixels[-1]]
+        return [features[-1]], [pixels[-1]]
 
     def _jittered(self, bins: torch.Tensor) -> torch.Tensor:
         """Teacher-forcing bins with ±jitter (RVT-2), so the later axes learn to tolerate the
@@ -150,7 +170,8 @@ class RVAFModel(nn.Module):
         b = batch.size
         center = None
         heatmaps_out, points_out = [], []
-        features = pixels = point = None
+        features, pixels = [], []  # per pass
+        point = None
         # With coarse_to_fine, stage 2 may run again around its own answer (stage2_passes).
         schedule = list(self.stages) + [self.stages[-1]] * (
             config.stage2_passes - 1 if config.coarse_to_fine else 0
@@ -158,7 +179,7 @@ class RVAFModel(nn.Module):
         for index, stage in enumerate(schedule):
             if index >= 1:
                 center = point
-            heatmaps, features = self._run_stage(stage, batch, center)
+            heatmaps, stage_features = self._run_stage(stage, batch, center)
             grid = self.grid.to(heatmaps.device)[None].expand(b, -1, -1)  # in this stage's frame
             grid_pixels = self.grid_pixels.to(heatmaps.device).expand(b, -1, -1, -1)
             scores = heatmap_scores(heatmaps, grid_pixels, config.image_size)
@@ -173,11 +194,12 @@ class RVAFModel(nn.Module):
                     subdivisions=config.grid_refinement,
                 )
             point = local if center is None else center + local / config.zoom
-            pixels = self._project(point[:, None], center)[:, :, 0]
+            features.append(stage_features)
+            pixels.append(self._project(point[:, None], center)[:, :, 0])
             heatmaps_out.append(torch.softmax(heatmaps.flatten(2), -1).view_as(heatmaps))
             points_out.append(point)
         logits: ActionLogits = self.action_head(
-            features, pixels, self._instruction(batch), config.image_size, None
+            *self._head_inputs(features, pixels), self._instruction(batch), config.image_size
         )
         bins = torch.stack(
             [
