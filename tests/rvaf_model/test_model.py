@@ -32,6 +32,7 @@ ABLATIONS = {
     "five_views": {"views": ("top", "front", "right", "left", "back")},
     "deeper_wider": {"intra_depth": 2, "inter_depth": 2, "width": 64, "heads": 2},
     "head_sees_stage1": {"head_sees_stage1": True},
+    "text_positions": {"text_positions": True},
     "head_sees_stage1_two_passes": {"head_sees_stage1": True, "stage2_passes": 2},
 }
 
@@ -64,7 +65,6 @@ def test_the_action_heads_read_stage_1_only_when_asked(sees_stage1: bool, random
     config = dataclasses.replace(tiny(), head_sees_stage1=sees_stage1)
     torch.manual_seed(0)
     model = RVAFModel(config, TEXT_DIM)
-    _, metrics = model(random_batch(config))  # the parts' values; recompute rotation alone
     batch = random_batch(config)
     model.zero_grad()
     features, pixels = [], []
@@ -79,6 +79,19 @@ def test_the_action_heads_read_stage_1_only_when_asked(sees_stage1: bool, random
     stage1_grads = [p.grad for p in model.stages[0].parameters() if p.grad is not None]
     reached = any(float(g.abs().sum()) > 0 for g in stage1_grads)
     assert reached == sees_stage1
+
+
+@pytest.mark.parametrize("positions", [False, True])
+def test_word_order_matters_only_with_text_positions(positions: bool, random_batch) -> None:
+    """Without text positions attention sees the instruction's tokens as a set (the encoder's
+    context is all that orders them); with them, reordering the tokens changes the answer."""
+    config = dataclasses.replace(tiny(), text_positions=positions)
+    torch.manual_seed(0)
+    model = RVAFModel(config, TEXT_DIM).eval()
+    batch = random_batch(config, b=1)
+    reordered = dataclasses.replace(batch, text=batch.text.flip(1))  # all 5 tokens are real
+    a, b = (model._run_stage(model.stages[0], x, None)[0] for x in (batch, reordered))
+    assert torch.allclose(a, b, rtol=0, atol=1e-5) != positions  # heatmap logits
 
 
 def test_overrides_change_one_field_and_name_a_wrong_one() -> None:

@@ -81,6 +81,10 @@ class RVAFConfig:
     text_encoder: str = "minilm"  # "minilm" (shipped, offline) or "clip" (local weights)
     clip_weights: str | None = None  # directory of local CLIP weights for text_encoder="clip"
     text_tokens: int = 32  # instruction tokens kept (CLIP: 77)
+    # A learned position embedding on the instruction's tokens (as the image tokens have), so
+    # that attention can tell the first named colour from the second by where it stands, not
+    # only through the text encoder's context. False: the encoder's token features only.
+    text_positions: bool = False
     # --- network (paper §III) -----------------------------------------------------------
     patch_size: int = 14  # RVT-2: 14 → 16×16 tokens per 224-px view
     width: int = 512  # token width d (RVT-2: 512)

@@ -76,6 +76,8 @@ class StageNetwork(nn.Module):
         self.position = nn.Parameter(torch.randn(1, views, side * side, d) * 0.02)
         self.proprio = nn.Linear(PROPRIO_DIM, d)
         self.text_proj = nn.Linear(text_dim, d)
+        if config.text_positions:
+            self.text_position = nn.Parameter(torch.randn(1, config.text_tokens, d) * 0.02)
         # The paper's Linear map after concatenating text and view tokens (modality gap).
         self.fuse = nn.Linear(d, d)
         self.intra = BlockStack(
@@ -128,6 +130,10 @@ class StageNetwork(nn.Module):
         tokens = tokens + self.position + self.proprio(proprio)[:, None, None, :]
         words = self.text_proj(text)  # (b, t, d)
         t = words.shape[1]
+        if self.config.text_positions:
+            if t > self.config.text_tokens:
+                raise ValueError(f"{t} text tokens; this model has {self.config.text_tokens}")
+            words = words + self.text_position[:, :t]
         ignore_words = ~text_mask  # key padding: True = ignore
         no_pad = torch.zeros(b, v * side * side, dtype=torch.bool, device=images.device)
 
