@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rvaf_core.keyframe_merging import merge_repeated_keyframes
+from rvaf_core.keyframe_merging import merge_repeated_keyframes, settled_runs
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -55,3 +55,14 @@ def test_runs_report_first_and_last() -> None:
         (1, 3),
         (4, 4),
     ]
+
+
+def test_a_run_ends_where_the_arm_starts_moving_again() -> None:
+    moving, still = [0.5, 0.0], [0.0, 0.02]
+    # frames 0-2 moving, 3-7 still (a gripper command at 3, fingers closing), 8-9 moving, 10-11
+    # still (the last run, up to the final frame)
+    velocities = np.array([moving] * 3 + [still] * 5 + [moving] * 2 + [still] * 2)
+    runs = [(3, 3), (5, 5), (10, 10)]
+    # the first run stops before the next run's first keyframe; the second goes on to 7
+    assert settled_runs(runs, velocities, 0.1) == [(3, 4), (5, 7), (10, 11)]
+    assert settled_runs(runs, velocities, 0.0) == [(3, 3), (5, 5), (10, 10)]  # 0.02 > 0

@@ -236,7 +236,9 @@ def test_without_the_keyframe_flag_the_projects_rule_finds_the_keyframes(
     assert episode.instruction == "stack the cups"
     # the pause, the gripper closing and the end; the still start is left out
     assert [a.gripper_open for a in episode.keyframe_actions] == [True, False, False]
-    stored = [2, 16, 20, 39]  # the frame before the first motion, the stop, the close, the end
+    # the frame before the first motion, the pause (the arm stops at 16 and stays until the
+    # close: a run's frame is where the arm's hold ends, settled_runs), the close, the end
+    stored = [2, 19, 20, 39]
     times = np.array([f.timestamp for f in episode.frames])
     np.testing.assert_allclose((times - 1.8e9) / 0.05, stored, atol=1e-3)
     for frame, action in zip(episode.frames[1:], episode.keyframe_actions, strict=True):

@@ -56,6 +56,28 @@ def repeated_keyframe_runs(
     return runs
 
 
+def settled_runs(
+    runs: list[tuple[int, int]], velocities: np.ndarray, velocity_threshold: float
+) -> list[tuple[int, int]]:
+    """``runs`` with each run's last keyframe moved on over the frames where the arm stays
+    still (every joint within ``velocity_threshold`` rad/s of zero), up to the frame before
+    the next run's first keyframe. A gripper change is a keyframe at the frame its command
+    starts, with the fingers still where they were; a policy's observation after the same
+    action comes once the fingers have settled (the executor holds the arm meanwhile). The
+    frame a run ends on is the one its training sample is taken from and the next sample sees,
+    so it is taken where the hold ends. ``velocities`` (F, J) are the frames' joint
+    velocities."""
+    velocities = np.asarray(velocities, dtype=np.float64)
+    still = np.all(np.abs(velocities) <= velocity_threshold, axis=1)
+    settled: list[tuple[int, int]] = []
+    for index, (first, last) in enumerate(runs):
+        end = runs[index + 1][0] if index + 1 < len(runs) else len(still)
+        while last + 1 < end and still[last + 1]:
+            last += 1
+        settled.append((first, last))
+    return settled
+
+
 def merge_repeated_keyframes(
     keyframes: np.ndarray,
     positions: np.ndarray,

@@ -5,7 +5,9 @@ The arm is driven at the control rate (200 Hz); every ``control/record``-th tick
 recorded frame (20 Hz, RLBench's rate). Keyframes are found in that stream by the PerAct
 heuristic (``rvaf_core.keyframes``, the same function real recordings use), not taken from the
 expert's script; runs of keyframes that repeat one action (pauses) are merged
-(``rvaf_core.keyframe_merging``). Only the first frame and the keyframes are rendered and
+(``rvaf_core.keyframe_merging``), and each keyframe's frame is moved on to where the arm's
+hold after it ends, so that a gripper change is stored with the fingers settled
+(``settled_runs``). Only the first frame and the keyframes are rendered and
 stored; the state of every recorded frame is kept, so any of them can be rendered later.
 """
 
@@ -16,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvaf_core.geometry import matrix_to_quat
-from rvaf_core.keyframe_merging import repeated_keyframe_runs
+from rvaf_core.keyframe_merging import repeated_keyframe_runs, settled_runs
 from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.expert import ExpertRun, run_expert
@@ -93,8 +95,10 @@ def record_demonstration(
         velocities = np.array([s.joint_velocities for s in states])  # (F, 6) rad/s
         gripper = np.array([s.gripper_open for s in states])  # (F,)
         positions, quaternions = _tool_poses(sim, states)
-        found = extract_keyframes(velocities, gripper, keyframe_config or KeyframeConfig())
+        settings = keyframe_config or KeyframeConfig()
+        found = extract_keyframes(velocities, gripper, settings)
         runs = repeated_keyframe_runs(found, positions, quaternions, gripper)
+        runs = settled_runs(runs, velocities, settings.velocity_threshold)
         keyframes = [last for _, last in runs]
         stored = [0, *keyframes]
         frames = [sim.observe_state(states[f].qpos, states[f].qvel) for f in stored]

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rvaf_core.geometry import matrix_to_quat
-from rvaf_core.keyframe_merging import repeated_keyframe_runs
+from rvaf_core.keyframe_merging import repeated_keyframe_runs, settled_runs
 from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_robot.kinematics import ArmKinematics
@@ -123,6 +123,7 @@ def build_episode(
     positions, quaternions = tool_poses_at(arm_at)
     found = extract_keyframes(velocities, gripper_open, config)
     runs = repeated_keyframe_runs(found, positions, quaternions, gripper_open)
+    runs = settled_runs(runs, velocities, config.velocity_threshold)
 
     # The stored frames: the first, and the frame nearest each run's last keyframe.
     keyframe_times = grid[[last for _, last in runs]]

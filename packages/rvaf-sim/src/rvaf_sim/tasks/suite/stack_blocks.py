@@ -44,7 +44,11 @@ PATCH_HALF = 0.035  # metres: the target patch, a little wider than a block
 STACK_TOLERANCE = 0.02  # metres: a block's centre from the one below it, horizontally
 HEIGHT_TOLERANCE = 0.01  # metres: a block's height from its level in the stack
 APPROACH_HEIGHT = 0.1  # metres above a block's centre for the pre-grasp pose
-GRASP_DEPTH = 0.005  # metres below a block's centre for the fingertips (as pick_and_lift)
+# metres below a block's centre for the tool centre: at its centre, the same height above the
+# table as pick_and_lift's grasp. 5 mm lower (pick_and_lift's depth, on its 5 cm blocks) put the
+# fingertips on the table, whose friction held them open until the arm lifted: the recorded
+# frame after the close showed open fingers, which a policy's own grasp never does.
+GRASP_DEPTH = 0.0
 CARRY_CLEARANCE = 0.06  # metres between a carried block's bottom and the stack's top
 RETREAT_HEIGHT = 0.05  # metres straight up after letting a block go
 RELEASE_GAP = 0.003  # metres between a placed block and the stack: let go, do not press
