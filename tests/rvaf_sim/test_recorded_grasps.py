@@ -13,15 +13,8 @@ from rvaf_sim.tasks.registry import task_names
 SETTLED = 0.003  # metres: the opening then and at the next keyframe, held closed
 
 
-# push_buttons closes its gripper in the air at its first hover, where one joint is still
-# catching up (0.14 rad/s, above the keyframe rule's 0.1): the arm never counts as still, so
-# the stored frame stays the command's, with the fingers half shut. Known, not fixed yet.
-DRIFTING = pytest.mark.xfail(strict=True, reason="the arm drifts during push_buttons' hold")
-TASKS = [pytest.param(t, marks=DRIFTING) if t == "push_buttons" else t for t in task_names()]
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", task_names())
 def test_the_frame_after_a_close_shows_the_fingers_settled(task: str) -> None:
     demo = record_demonstration(task, 0)
     actions = demo.keyframe_actions

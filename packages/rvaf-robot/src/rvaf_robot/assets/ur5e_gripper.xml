@@ -25,7 +25,9 @@
   a 200 Hz setpoint stream is tracked closely; the damping term makes the joint trail its
   setpoint by kv/kp = 5 ms (one 200 Hz period) times its velocity, so a controller that wants
   no lag sends the sample one period ahead. Armature stands for the reflected rotor inertia of
-  the gearboxes and keeps the stiff servos stable at the 1 ms time step (stable up to 2 ms).
+  the gearboxes and keeps the stiff servos stable at the 1 ms time step, also under explicit
+  Euler, where the damping term is explicit: with 0.3 on the big joints, some folded poses
+  chattered at the step's period (0.14 rad/s read at a standing tool), 0.6 leaves a margin.
   Gravity of every robot body is compensated (gravcomp = 1), as a real arm's controller does.
 
   Joint velocity limits (rad/s, joint order) are in the custom numeric `arm_velocity_limits`;
@@ -52,7 +54,7 @@
       <geom contype="0" conaffinity="1" group="1" density="0" rgba="0.7 0.72 0.75 1"/>
       <position ctrllimited="true" forcelimited="true"/>
       <default class="ur5e_big">
-        <joint armature="0.3" range="-6.283185307179586 6.283185307179586"/>
+        <joint armature="0.6" range="-6.283185307179586 6.283185307179586"/>
         <position kp="200000" kv="1000" ctrlrange="-6.283185307179586 6.283185307179586"
                   forcerange="-150 150"/>
       </default>

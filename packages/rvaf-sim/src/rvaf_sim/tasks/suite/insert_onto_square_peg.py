@@ -52,7 +52,10 @@ SIDE_MASS = 0.005  # kg
 GRASP_OFFSET = HOLE_HALF + BAR_WIDTH + PAD_HALF_WIDTH + 2 * FLANGE_HALF_THICKNESS + 0.002
 # Tool height when grasping: the pads' tops (1.8 cm above the tool centre) 2 mm under the cap.
 GRASP_HEIGHT = HANDLE_HEIGHT - 0.018 - 0.002
-APPROACH_HEIGHT = 0.1  # metres above the grasp for the pre-grasp pose
+# metres above the grasp for the pre-grasp pose: low enough that the ring lies inside the
+# policy's zoomed second-stage view around it (± 8 cm), which sets the grasp's yaw; at 0.1 the
+# yaw of that keyframe was not fitted on the policy's own training demos (40° median).
+APPROACH_HEIGHT = 0.05
 CARRY_HEIGHT = 0.15  # metres: tool height while carrying, the ring clear of the pegs
 HOVER_CLEARANCE = 0.015  # metres between the ring's bottom and the peg's top before descending
 RELEASE_CLEARANCE = 0.02  # metres between the ring's bottom and the board when it is let go
