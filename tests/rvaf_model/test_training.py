@@ -173,6 +173,33 @@ def test_global_batches_balance_tasks_and_depend_on_seed_and_step_only() -> None
     assert 0.4 < share_few < 0.6  # tasks drawn uniformly, not samples
 
 
+def test_first_keyframe_weight_draws_first_keyframes_that_much_more_often() -> None:
+    from rvaf_model.training.loop import global_batch_indices
+
+    # Two tasks; in each, one sample of five is toward a first keyframe.
+    tasks = ["a"] * 50 + ["b"] * 50
+    first = np.array([i % 5 == 0 for i in range(100)])
+    weights = np.where(first, 4.0, 1.0)
+    drawn = global_batch_indices(0, 3, tasks, 20_000, weights)
+    share_first = first[drawn].mean()
+    assert abs(share_first - 4 / (4 + 4)) < 0.02  # 10 first × 4 against 40 others × 1
+    share_a = np.mean([tasks[i] == "a" for i in drawn])
+    assert abs(share_a - 0.5) < 0.02  # the task stays uniform
+    uniform = global_batch_indices(0, 3, tasks, 20_000, np.ones(100))
+    assert abs(first[uniform].mean() - 0.2) < 0.02
+    # Weight 1 everywhere is the unweighted draw's distribution (not its exact indices).
+    np.testing.assert_array_equal(
+        global_batch_indices(0, 3, tasks, 50), global_batch_indices(0, 3, tasks, 50, None)
+    )
+
+
+def test_first_keyframe_weight_is_validated() -> None:
+    with pytest.raises(ValueError, match="first_keyframe_weight"):
+        dataclasses.replace(tiny(), first_keyframe_weight=0.5)
+    with pytest.raises(ValueError, match="first_keyframe_weight"):
+        dataclasses.replace(tiny(), first_keyframe_weight=float("nan"))
+
+
 def test_between_keyframe_samples_add_the_stored_frames_toward_the_next_keyframe(
     tmp_path: Path,
 ) -> None:
@@ -218,3 +245,10 @@ def test_between_keyframe_samples_add_the_stored_frames_toward_the_next_keyframe
     assert [float(s.proprio[1]) * STEP_SCALE for s in extra] == pytest.approx([0.0, 1.0])
     # the between frames' own clouds: the box was elsewhere there than at the keyframe frames
     assert not np.array_equal(extra[0].points, plain[0].points)
+    # toward the first keyframe: keyframe 0's pair and the between frame before it
+    assert [s.toward_first_keyframe for s in both] == [True, False, True, False]
+    from rvaf_model.training.loop import sample_weights
+
+    assert sample_weights(both, config) is None  # weight 1: the uniform draw
+    weighted = dataclasses.replace(config, first_keyframe_weight=3.0)
+    np.testing.assert_array_equal(sample_weights(both, weighted), [3.0, 1.0, 3.0, 1.0])

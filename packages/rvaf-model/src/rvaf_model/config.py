@@ -127,6 +127,10 @@ class RVAFConfig:
     # Also train on the frames a dataset stores between keyframes, each toward the next
     # keyframe (rvaf_core's Episode.between_samples); a dataset without such frames is unchanged.
     between_keyframe_samples: bool = False
+    # Within its task, a sample toward an episode's first keyframe is drawn this many times as
+    # often as one toward a later keyframe (1: every sample of a task equally often). The first
+    # keyframe is where the policy picks the object from the instruction and the scene alone.
+    first_keyframe_weight: float = 1.0
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes kept with the config
     # --- RVAF++ (paper §III-F) ------------------------------------------------------------
     sam2: Sam2Settings | None = None  # None: RVAF (the patch embedding sees all 10 channels)
@@ -170,6 +174,8 @@ class RVAFConfig:
         ):
             if getattr(self, name) < 1:
                 fail(name, "≥ 1")
+        if not 1.0 <= self.first_keyframe_weight <= 100.0:
+            fail("first_keyframe_weight", "a number from 1 to 100")
         for name in ("learning_rate", "heatmap_sigma"):
             if getattr(self, name) <= 0:
                 fail(name, "> 0")

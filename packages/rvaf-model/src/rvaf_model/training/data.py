@@ -54,6 +54,9 @@ class Sample:
     gripper_open: int
     ignore_collisions: int
     task: str
+    # True where the target is the episode's first keyframe (the policy's first decision, from
+    # the scene as it was set up): the samples ``first_keyframe_weight`` draws more often.
+    toward_first_keyframe: bool = False
     # (n,) bool: the points the augmentation left inside the cube (None: all of them). Points
     # outside stay in the arrays, never drawn: cheaper than copying the rest out.
     inside: np.ndarray | None = None
@@ -98,6 +101,7 @@ def make_sample(
         gripper_open=int(action.gripper_open),
         ignore_collisions=int(action.ignore_collisions),
         task=task,
+        toward_first_keyframe=step == 0,
     )
 
 

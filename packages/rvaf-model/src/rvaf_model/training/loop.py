@@ -148,17 +148,44 @@ def _device(choice: str, rank: int) -> torch.device:
     return torch.device(choice)
 
 
-def global_batch_indices(seed: int, step: int, tasks: list[str], size: int) -> np.ndarray:
+def global_batch_indices(
+    seed: int,
+    step: int,
+    tasks: list[str],
+    size: int,
+    weights: np.ndarray | None = None,
+) -> np.ndarray:
     """The sample indices of the global batch of ``step``: a task drawn uniformly for every
     slot, then one of that task's samples, so a task with one keyframe per demonstration
-    (reach_target) is not drowned by tasks with many."""
+    (reach_target) is not drowned by tasks with many. ``weights`` (one per sample, > 0): within
+    its task a sample is drawn in proportion to its weight; None draws them uniformly."""
     rng = np.random.default_rng([seed, step])
     by_task: dict[str, list[int]] = {}
     for index, task in enumerate(tasks):
         by_task.setdefault(task, []).append(index)
     names = sorted(by_task)
     chosen = rng.integers(len(names), size=size)
-    return np.array([by_task[names[t]][rng.integers(len(by_task[names[t]]))] for t in chosen])
+    if weights is None:
+        return np.array([by_task[names[t]][rng.integers(len(by_task[names[t]]))] for t in chosen])
+    cumulative = {
+        name: np.cumsum(np.asarray(weights, dtype=np.float64)[members])
+        for name, members in by_task.items()
+    }
+    picks = []
+    for t in chosen:
+        totals = cumulative[names[t]]
+        within = int(np.searchsorted(totals, rng.random() * totals[-1], side="right"))
+        picks.append(by_task[names[t]][min(within, len(totals) - 1)])
+    return np.array(picks)
+
+
+def sample_weights(samples: list[Sample], config: RVAFConfig) -> np.ndarray | None:
+    """Per-sample draw weights for ``global_batch_indices`` (None: uniform within a task)."""
+    if config.first_keyframe_weight == 1.0:
+        return None
+    return np.array(
+        [config.first_keyframe_weight if s.toward_first_keyframe else 1.0 for s in samples]
+    )
 
 
 def step_batch(
@@ -166,7 +193,9 @@ def step_batch(
 ) -> list[Sample]:
     """This process's slice of the (augmented) global batch of ``step``."""
     size = config.batch_size
-    indices = global_batch_indices(seed, step, [s.task for s in samples], size * world)
+    indices = global_batch_indices(
+        seed, step, [s.task for s in samples], size * world, sample_weights(samples, config)
+    )
     local = []
     for position in range(rank * size, (rank + 1) * size):
         rng = np.random.default_rng([seed, step, position])
