@@ -318,7 +318,8 @@ def paper() -> RVAFConfig:
 
 
 def quickstart() -> RVAFConfig:
-    """Small enough to learn the quickstart tasks on a 2-core CPU: 2500 steps in 11–15 minutes."""
+    """Small enough to learn the quickstart tasks on a 2-core CPU: 2500 steps in 11–15 minutes;
+    an episode's first keyframe drawn 4 times as often as each later one of its task."""
     return RVAFConfig(
         image_size=64,
         patch_size=8,
@@ -334,6 +335,9 @@ def quickstart() -> RVAFConfig:
         steps=2500,
         learning_rate=3e-3 / 8,
         warmup_steps=200,
+        # Chosen on the validation split (docs/results.md): 78.7 ± 4.8 % over 3 seeds against
+        # 73.3 ± 4.0 with 1, open_drawer's misses of the handle fewest.
+        first_keyframe_weight=4.0,
     )
 
 
