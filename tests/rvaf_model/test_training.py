@@ -187,10 +187,10 @@ def test_first_keyframe_weight_draws_first_keyframes_that_much_more_often() -> N
     assert abs(share_a - 0.5) < 0.02  # the task stays uniform
     uniform = global_batch_indices(0, 3, tasks, 20_000, np.ones(100))
     assert abs(first[uniform].mean() - 0.2) < 0.02
-    # Weight 1 everywhere is the unweighted draw's distribution (not its exact indices).
-    np.testing.assert_array_equal(
-        global_batch_indices(0, 3, tasks, 50), global_batch_indices(0, 3, tasks, 50, None)
-    )
+    # A weighted batch depends on (seed, step) only, as the uniform one: a resumed run draws
+    # the batches the uninterrupted run would have.
+    np.testing.assert_array_equal(drawn, global_batch_indices(0, 3, tasks, 20_000, weights))
+    assert not np.array_equal(drawn[:50], global_batch_indices(0, 4, tasks, 50, weights))
 
 
 def test_first_keyframe_weight_is_validated() -> None:
