@@ -252,3 +252,32 @@ def test_between_keyframe_samples_add_the_stored_frames_toward_the_next_keyframe
     assert sample_weights(both, config) is None  # weight 1: the uniform draw
     weighted = dataclasses.replace(config, first_keyframe_weight=3.0)
     np.testing.assert_array_equal(sample_weights(both, weighted), [3.0, 1.0, 3.0, 1.0])
+
+
+def test_samples_keep_uint8_colours_and_batch_them_as_the_policy_sees_a_cloud(
+    synthetic_dataset: Path,
+) -> None:
+    """Training samples hold the cameras' uint8 colours (a quarter of float32's memory); the
+    batch turns them into the [0, 1] floats that ``observation_cloud``, the policy's path,
+    gives for the same observation and draw, bit for bit."""
+    from rvaf_model.geometry.point_cloud import pad_point_clouds
+    from rvaf_model.training.data import collate, load_samples, observation_cloud
+
+    from .conftest import BOUNDS
+
+    config = dataclasses.replace(tiny(), scene_bounds=BOUNDS, max_points=1500)
+    samples = load_samples(synthetic_dataset, config, progress=False)
+    assert all(s.colours.dtype == np.uint8 for s in samples)
+    dataset = Dataset(synthetic_dataset)
+    task, index = dataset.episodes()[0]
+    first_observation = next(iter(dataset.load_episode(task, index).samples()))[0]
+    points, colours = observation_cloud(first_observation, config, np.random.default_rng(0))
+    np.testing.assert_array_equal(samples[0].points, points)
+    expected = pad_point_clouds([(points, colours)])[1]
+    from rvaf_model.encoders.text_encoder import make_text_encoder
+
+    encoder = make_text_encoder(config.text_encoder, max_tokens=config.text_tokens)
+    batch = collate(samples[:1], encoder, lambda q: np.zeros(3, np.int64))
+    assert batch.colours.dtype == torch.float32
+    torch.testing.assert_close(batch.colours, expected, rtol=0, atol=0)
+    assert float(batch.colours.max()) <= 1.0

@@ -109,10 +109,19 @@ def cloud_to_cube(
     points: np.ndarray, colours: np.ndarray, scene_bounds: object
 ) -> tuple[np.ndarray, np.ndarray]:
     """Base-frame points (N, 3) metres and uint8 colours → float32 cube points and [0, 1] RGB."""
+    return cube_points(points, scene_bounds), unit_colours(colours)
+
+
+def cube_points(points: np.ndarray, scene_bounds: object) -> np.ndarray:
+    """Base-frame points (N, 3) metres → float32 cube coordinates in [-1, 1]."""
     cube = base_to_cube(points, scene_bounds)
     # The float64 → float32 cast can push a point on a face a hair outside; keep it on the face.
-    cube = np.clip(cube, -1.0, 1.0).astype(np.float32)
-    return cube, (colours.astype(np.float32) / 255.0)
+    return np.clip(cube, -1.0, 1.0).astype(np.float32)
+
+
+def unit_colours(colours: np.ndarray) -> np.ndarray:
+    """uint8 RGB (N, 3) → float32 in [0, 1], as every cloud the renderer draws has them."""
+    return colours.astype(np.float32) / 255.0
 
 
 def _as_cpu_float(array: np.ndarray | torch.Tensor) -> torch.Tensor:

@@ -32,9 +32,10 @@ from rvaf_model.encoders.text_encoder import TextEncoder
 from rvaf_model.geometry.point_cloud import (
     base_to_cube,
     bounds_inside,
-    cloud_to_cube,
+    cube_points,
     fuse_observation_base,
     pad_point_clouds,
+    unit_colours,
 )
 from rvaf_model.network.batch import Batch
 
@@ -46,7 +47,10 @@ STEP_SCALE = 10.0  # keyframe steps: normalises the step index in the propriocep
 @dataclass(frozen=True)
 class Sample:
     points: np.ndarray  # (n, 3) float32 cube coordinates
-    colours: np.ndarray  # (n, 3) float32 in [0, 1]
+    # (n, 3) uint8 RGB as the cameras recorded it, turned into [0, 1] floats by ``collate``:
+    # a quarter of the bytes of float32, and the suite's 12,500 samples of 200 demonstrations
+    # per task are held in memory by every training process. float32 [0, 1] is accepted too.
+    colours: np.ndarray
     instruction: str
     proprio: np.ndarray  # (2,) float32
     target_position: np.ndarray  # (3,) float32 cube coordinates
@@ -73,11 +77,20 @@ def observation_cloud(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fused, cropped and subsampled cloud of an observation, in the cube (float32) with [0, 1]
     colours: ``fuse_observation`` subsampled, converted after the subsample (the same values)."""
+    points, colours = compact_observation_cloud(observation, config, rng)
+    return points, unit_colours(colours)
+
+
+def compact_observation_cloud(
+    observation: Observation, config: RVAFConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """``observation_cloud`` with its colours left as the cameras' uint8 RGB (what a training
+    sample keeps): the same points, the same draw of ``rng``."""
     points, colours = fuse_observation_base(observation, config.scene_bounds)
     if len(points) > config.max_points:
         keep = rng.choice(len(points), config.max_points, replace=False)
         points, colours = points[keep], colours[keep]
-    return cloud_to_cube(points, colours, config.scene_bounds)
+    return cube_points(points, config.scene_bounds), colours
 
 
 def make_sample(
@@ -89,7 +102,7 @@ def make_sample(
     rng: np.random.Generator,
     task: str = "",
 ) -> Sample:
-    points, colours = observation_cloud(observation, config, rng)
+    points, colours = compact_observation_cloud(observation, config, rng)
     target = base_to_cube(action.position[None], config.scene_bounds)[0].astype(np.float32)
     return Sample(
         points=points,
@@ -197,10 +210,17 @@ def load_samples(
     return samples
 
 
+def sample_colours(sample: Sample) -> np.ndarray:
+    """A sample's colours as float32 in [0, 1] (the renderer's input)."""
+    if sample.colours.dtype == np.uint8:
+        return unit_colours(sample.colours)
+    return sample.colours
+
+
 def collate(samples: list[Sample], text_encoder: TextEncoder, rotation_bins) -> Batch:
     """Stack samples into a Batch; ``rotation_bins`` maps (4,) quaternions to (3,) bins."""
     points, colours, valid = pad_point_clouds(
-        [(s.points, s.colours) for s in samples], keep=[s.inside for s in samples]
+        [(s.points, sample_colours(s)) for s in samples], keep=[s.inside for s in samples]
     )
     text, text_mask = text_encoder.encode([s.instruction for s in samples])
     return Batch(
