@@ -23,7 +23,7 @@ from rvaf_sim.metaworld.demonstrations import (
     settled_gripper_states,
 )
 from rvaf_sim.metaworld.environment import DEFAULT_CAMERAS, SCENE_BOUNDS, MetaWorldEpisode
-from rvaf_sim.metaworld.execution import run_keyframe_episode
+from rvaf_sim.metaworld.execution import replay_keyframes, run_keyframe_episode
 from rvaf_sim.metaworld.mujoco_state import MuJoCoState
 from rvaf_sim.metaworld.suite import metaworld_task
 
@@ -357,3 +357,55 @@ def test_a_path_tolerance_drops_the_stops_of_a_slow_press_and_the_rest_still_sol
     assert result.success, result
     with pytest.raises(ValueError, match="path_tolerance"):
         RecordConfig(path_tolerance=-0.01)
+
+
+def test_the_path_replay_check_keeps_the_merged_keyframes_where_the_path_rule_breaks_a_replay():
+    # dial-turn's expert turns the dial in short stops; on this instance the path rule's
+    # straight moves slip off it (measured: its 5 keyframes replayed do not solve it)
+    seed = TRAIN_SEEDS[0]
+    merged = record_demonstration("dial-turn", seed, CONFIG)
+    simplified = record_demonstration(
+        "dial-turn", seed, RecordConfig(image_size=SIZE, path_tolerance=0.01)
+    )
+    checked = record_demonstration(
+        "dial-turn",
+        seed,
+        RecordConfig(image_size=SIZE, path_tolerance=0.01, path_replay_check=True),
+    )
+    assert simplified.path_rule_kept is None
+    assert not replay_keyframes(
+        simplified.keyframe_actions, "dial-turn", seed, image_size=SIZE
+    ).success
+    assert checked.path_rule_kept is False
+    assert checked.keyframe_steps == merged.keyframe_steps
+    assert len(checked.frames) == len(checked.keyframe_actions) + 1
+    assert replay_keyframes(checked.keyframe_actions, "dial-turn", seed, image_size=SIZE).success
+    # where the rule's keyframes still solve the instance, they are kept
+    kept = record_demonstration(
+        "button-press-wall",
+        seed,
+        RecordConfig(image_size=SIZE, path_tolerance=0.01, path_replay_check=True),
+    )
+    assert kept.path_rule_kept is True
+    assert len(kept.keyframe_actions) < len(
+        record_demonstration("button-press-wall", seed, CONFIG).keyframe_actions
+    )
+    with pytest.raises(ValueError, match="path_replay_check"):
+        RecordConfig(path_replay_check=True)
+
+
+def test_replaying_keyframes_executes_them_as_a_policy_that_gave_them_would():
+    demo = record_demonstration("reach", TRAIN_SEEDS[1], CONFIG)
+    replayed = replay_keyframes(demo.keyframe_actions, "reach", TRAIN_SEEDS[1], image_size=SIZE)
+    actions = iter(demo.keyframe_actions)
+    served = run_keyframe_episode(
+        lambda observation, instruction: next(actions),
+        "reach",
+        TRAIN_SEEDS[1],
+        max_keyframes=len(demo.keyframe_actions),
+        image_size=SIZE,
+    )
+    assert replayed == served
+    assert replayed.success
+    with pytest.raises(ValueError, match="at least one"):
+        replay_keyframes((), "reach", TRAIN_SEEDS[1])

@@ -151,6 +151,14 @@ def collect_command(
             "between their neighbours (default: keep them).",
         ),
     ] = None,
+    path_replay_check: Annotated[
+        bool,
+        typer.Option(
+            "--path-replay-check",
+            help="Meta-World, with --path-tolerance: replay each demonstration's simplified "
+            "keyframes and, where they no longer solve the instance, keep the merged ones.",
+        ),
+    ] = False,
     between_frames: Annotated[
         int | None,
         typer.Option(
@@ -180,6 +188,7 @@ def collect_command(
             workers,
             merge_tolerance,
             path_tolerance,
+            path_replay_check,
             between_frames,
         )
         return
@@ -189,6 +198,8 @@ def collect_command(
         fail("--merge-tolerance is for --suite metaworld; the rvaf suite's recorder merges at 5 mm")
     if path_tolerance is not None:
         fail("--path-tolerance is for --suite metaworld; the rvaf suite keeps every keyframe")
+    if path_replay_check:
+        fail("--path-replay-check is for --suite metaworld with --path-tolerance")
     if between_frames is not None:
         fail("--between-frames is for --suite metaworld; the rvaf suite stores keyframes only")
     from rvaf_cli.output_checks import OutputPathError, check_dataset_output
@@ -321,6 +332,7 @@ def _collect_metaworld(
     workers: int,
     merge_tolerance: float | None,
     path_tolerance: float | None,
+    path_replay_check: bool,
     between_frames: int | None,
 ) -> None:
     from rvaf_cli.errors import fail
@@ -339,6 +351,8 @@ def _collect_metaworld(
     ]
     if unsupported:
         fail(f"--suite metaworld records its own four cameras in one process; drop {unsupported}")
+    if path_replay_check and path_tolerance is None:
+        fail("--path-replay-check checks the path rule's keyframes: give --path-tolerance too")
     try:
         names = chosen_metaworld_tasks(split_names(tasks))
         status = collect_metaworld_demos(
@@ -348,6 +362,7 @@ def _collect_metaworld(
             seed=seed,
             merge_tolerance=merge_tolerance,
             path_tolerance=path_tolerance,
+            path_replay_check=path_replay_check,
             between_frames=between_frames,
         )
     except (UnknownMetaWorldTaskError, MetaWorldSuiteError) as error:

@@ -76,6 +76,7 @@ def collect_metaworld_demos(
     image_size: int | None = None,
     merge_tolerance: float | None = None,
     path_tolerance: float | None = None,
+    path_replay_check: bool = False,
     between_frames: int | None = None,
 ) -> int:
     """Scripted Meta-World demonstrations into ``out``; the runner's exit status."""
@@ -87,6 +88,8 @@ def collect_metaworld_demos(
         arguments += ["--merge-tolerance", repr(merge_tolerance)]
     if path_tolerance is not None:
         arguments += ["--path-tolerance", repr(path_tolerance)]
+    if path_replay_check:
+        arguments += ["--path-replay-check"]
     if between_frames is not None:
         arguments += ["--between-frames", str(between_frames)]
     return _run(runner_command(arguments))

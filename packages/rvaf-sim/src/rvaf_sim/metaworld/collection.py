@@ -67,10 +67,10 @@ def metaworld_writer(
 ) -> DatasetWriter:
     """The dataset writer for Meta-World demonstrations (creates or resumes ``out``).
 
-    A dataset is resumed only with the merge and path tolerances and the between frames its
-    episodes were recorded with (the writer would keep the old config and mix two recordings
-    without a word); datasets from before a setting was recorded used ``MERGE_TOLERANCE``, no
-    path simplification and no between frames."""
+    A dataset is resumed only with the merge and path tolerances, the path replay check and the
+    between frames its episodes were recorded with (the writer would keep the old config and
+    mix two recordings without a word); datasets from before a setting was recorded used
+    ``MERGE_TOLERANCE``, no path simplification, no replay check and no between frames."""
     existing = out / DATASET_JSON
     if existing.exists():
         recorded = DatasetInfo.read(existing, within=out).config
@@ -78,6 +78,7 @@ def metaworld_writer(
         rules = {
             "merge_tolerance": (MERGE_TOLERANCE, "--merge-tolerance"),
             "path_tolerance": (PATH_TOLERANCE, "--path-tolerance"),
+            "path_replay_check": (False, "--path-replay-check"),
             "between_frames": (0, "--between-frames"),
         }
         for name, (before, flag) in rules.items():
@@ -105,6 +106,7 @@ def metaworld_writer(
             "pause_at_subgoals": config.pause_at_subgoals,
             "merge_tolerance": config.merge_tolerance,
             "path_tolerance": config.path_tolerance,
+            "path_replay_check": config.path_replay_check,
             "between_frames": config.between_frames,
             "seed_offset": seed_offset,
         },
@@ -130,6 +132,7 @@ def _write(writer: DatasetWriter, index: int, attempt: int, demo: MetaWorldDemon
             "expert_steps": len(stream.steps),
             "expert_success_step": stream.success_step,
             "keyframe_steps": list(demo.keyframe_steps),
+            "path_rule_kept": demo.path_rule_kept,
         },
     )
 

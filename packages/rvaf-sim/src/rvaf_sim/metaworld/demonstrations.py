@@ -61,6 +61,7 @@ from rvaf_sim.metaworld.environment import (
     IMAGE_SIZE,
     MetaWorldEpisode,
 )
+from rvaf_sim.metaworld.execution import replay_keyframes
 from rvaf_sim.metaworld.mujoco_state import MuJoCoState
 
 logger = logging.getLogger(__name__)
@@ -113,6 +114,11 @@ class RecordConfig:
     pause_at_subgoals: bool = True  # hold the arm still at the expert's sub-goals (above)
     merge_tolerance: float = MERGE_TOLERANCE  # metres, repeated keyframes (above)
     path_tolerance: float | None = PATH_TOLERANCE  # metres, keyframes on a straight path
+    # With a path_tolerance: replay the simplified keyframes on the instance
+    # (``execution.replay_keyframes``) and, where they no longer solve it, keep the keyframes
+    # the merge alone leaves (``MetaWorldDemonstration.path_rule_kept``). The rule's straight
+    # moves can slip off what the expert's short stops kept in contact (dial-turn).
+    path_replay_check: bool = False
     between_frames: int = 0  # frames rendered per motion between keyframes (above)
 
     def __post_init__(self) -> None:
@@ -121,6 +127,10 @@ class RecordConfig:
         if self.path_tolerance is not None and not 0.0 <= self.path_tolerance < 0.1:
             raise ValueError(
                 f"path_tolerance must be None or in [0, 0.1) m, got {self.path_tolerance}"
+            )
+        if self.path_replay_check and self.path_tolerance is None:
+            raise ValueError(
+                "path_replay_check checks the path rule's keyframes: set a path_tolerance"
             )
         if not 0 <= self.between_frames <= 8:
             raise ValueError(f"between_frames must be in [0, 8], got {self.between_frames}")
@@ -180,6 +190,9 @@ class MetaWorldDemonstration:
     frames: tuple[Observation, ...] = ()  # frame 0, then per keyframe its between frames and it
     keyframe_indices: tuple[int, ...] = ()  # indices into ``frames`` (1 … K without between ones)
     keyframe_actions: tuple[KeyframeAction, ...] = ()
+    # With ``path_replay_check``: whether the path rule's keyframes were kept (True) or, not
+    # solving the instance when replayed, replaced by the merge's (False); None: not checked.
+    path_rule_kept: bool | None = None
 
     @property
     def success(self) -> bool:
@@ -397,6 +410,26 @@ def demonstration_from_stream(
     if not stream.success:
         return MetaWorldDemonstration(stream, instruction)
     steps = keyframe_steps(stream, config.keyframes, config.merge_tolerance, config.path_tolerance)
+    gripper = settled_gripper_states(stream, config.keyframes)
+    path_rule_kept: bool | None = None
+    if config.path_tolerance is not None and config.path_replay_check:
+        replay = replay_keyframes(
+            keyframe_actions(stream, steps, gripper),
+            stream.task,
+            stream.seed,
+            cameras=config.cameras,
+            image_size=config.image_size,
+        )
+        path_rule_kept = replay.success
+        if not replay.success:
+            logger.info(
+                "%s seed %d: the path rule's %d keyframes do not solve it when replayed; "
+                "keeping the merge's",
+                stream.task,
+                stream.seed,
+                len(steps),
+            )
+            steps = keyframe_steps(stream, config.keyframes, config.merge_tolerance, None)
     by_step = [stream.steps[k - 1] for k in steps]
     states = [stream.initial]
     indices: list[int] = []
@@ -409,16 +442,7 @@ def demonstration_from_stream(
     frames = tuple(
         render_state(episode, state, segmentation=config.segmentation) for state in states
     )
-    gripper = settled_gripper_states(stream, config.keyframes)
-    actions = tuple(
-        KeyframeAction(
-            position=step.mocap_position,
-            quaternion=hand_orientation(step.state),
-            gripper_open=bool(gripper[k - 1]),
-            ignore_collisions=True,  # see the module docstring
-        )
-        for k, step in zip(steps, by_step, strict=True)
-    )
+    actions = keyframe_actions(stream, steps, gripper)
     logger.debug("%s seed %d: keyframes at steps %s", stream.task, stream.seed, steps)
     return MetaWorldDemonstration(
         stream,
@@ -427,6 +451,23 @@ def demonstration_from_stream(
         frames=frames,
         keyframe_indices=tuple(indices),
         keyframe_actions=actions,
+        path_rule_kept=path_rule_kept,
+    )
+
+
+def keyframe_actions(
+    stream: ExpertStream, steps: Sequence[int], gripper: np.ndarray
+) -> tuple[KeyframeAction, ...]:
+    """The targets of the keyframes at environment ``steps`` (1-based) of ``stream``, with
+    ``gripper`` its ``settled_gripper_states`` (module docstring)."""
+    return tuple(
+        KeyframeAction(
+            position=stream.steps[k - 1].mocap_position,
+            quaternion=hand_orientation(stream.steps[k - 1].state),
+            gripper_open=bool(gripper[k - 1]),
+            ignore_collisions=True,  # see the module docstring
+        )
+        for k in steps
     )
 
 

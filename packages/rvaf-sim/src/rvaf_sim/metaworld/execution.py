@@ -123,19 +123,50 @@ def run_keyframe_episode(
     """Run ``policy_fn`` on instance ``seed`` of ``task``: observe, ask for a keyframe,
     execute it, until success, ``max_keyframes`` keyframes, or Meta-World's 500 steps; then
     hold the last keyframe for ``FINAL_HOLD_STEPS`` (unless solved or out of steps)."""
+
+    def next_action(episode: MetaWorldEpisode) -> KeyframeAction:
+        # The model reads RGB-D and camera parameters; segmentation costs a third more.
+        action = policy_fn(episode.observe(segmentation=False), episode.task.instruction)
+        if not isinstance(action, KeyframeAction):
+            raise TypeError(f"policy_fn must return a KeyframeAction, got {type(action)}")
+        return action
+
+    return _run_episode(next_action, task, seed, max_keyframes, cameras, image_size)
+
+
+def replay_keyframes(
+    actions: Sequence[KeyframeAction],
+    task: str,
+    seed: int,
+    *,
+    cameras: Sequence[str] = DEFAULT_CAMERAS,
+    image_size: int = IMAGE_SIZE,
+) -> KeyframeEpisodeResult:
+    """Execute stored ``actions`` in order on instance ``seed`` of ``task``, as
+    ``run_keyframe_episode`` executes a policy's (the same executor, stops and final hold),
+    without rendering an observation: what a policy that reproduced them exactly would do."""
+    if not actions:
+        raise ValueError("replay_keyframes needs at least one keyframe action")
+    queue = iter(actions)
+    return _run_episode(lambda episode: next(queue), task, seed, len(actions), cameras, image_size)
+
+
+def _run_episode(
+    next_action: Callable[[MetaWorldEpisode], KeyframeAction],
+    task: str,
+    seed: int,
+    max_keyframes: int,
+    cameras: Sequence[str],
+    image_size: int,
+) -> KeyframeEpisodeResult:
     if max_keyframes < 1:
         raise ValueError(f"max_keyframes must be >= 1, got {max_keyframes}")
     with MetaWorldEpisode(task, seed, cameras=cameras, image_size=image_size) as episode:
         executor = KeyframeExecutor(episode)
-        instruction = episode.task.instruction
         results: list[KeyframeResult] = []
         last: KeyframeAction | None = None
         while len(results) < max_keyframes and not (episode.done or episode.success):
-            # The model reads RGB-D and camera parameters; segmentation costs a third more.
-            observation = episode.observe(segmentation=False)
-            last = policy_fn(observation, instruction)
-            if not isinstance(last, KeyframeAction):
-                raise TypeError(f"policy_fn must return a KeyframeAction, got {type(last)}")
+            last = next_action(episode)
             results.append(executor.execute(last))
         if last is not None:
             executor.hold(last.position, FINAL_HOLD_STEPS)

@@ -47,6 +47,12 @@ def _parser() -> argparse.ArgumentParser:
         help="metres; drop keyframes this close to the straight path between their neighbours",
     )
     collect.add_argument(
+        "--path-replay-check",
+        action="store_true",
+        help="with --path-tolerance: where the simplified keyframes, replayed, do not solve "
+        "the instance, keep the merged ones",
+    )
+    collect.add_argument(
         "--between-frames",
         type=int,
         default=None,
@@ -81,6 +87,8 @@ def _collect(args: argparse.Namespace) -> int:
         settings["path_tolerance"] = args.path_tolerance
     if args.between_frames is not None:
         settings["between_frames"] = args.between_frames
+    if args.path_replay_check:
+        settings["path_replay_check"] = True
     config = RecordConfig(**settings)
     report = collect_metaworld(
         chosen_metaworld_tasks(args.tasks),
