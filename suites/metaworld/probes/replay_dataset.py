@@ -5,8 +5,10 @@ Meta-World's environment:
     uv run --project suites/metaworld python suites/metaworld/probes/replay_dataset.py DATASET
 
 Per task: how many of its demonstrations succeed when only their keyframes are executed
-(``rvaf_sim.metaworld.execution.run_keyframe_episode``, as ``rvaf eval --suite metaworld`` runs
-a policy's answers). Prints a table and the mean over tasks; ``--json FILE`` writes them too.
+(``rvaf_sim.metaworld.execution.replay_keyframes``: the executor ``rvaf eval --suite metaworld``
+runs a policy's answers with, without rendering observations). Prints a table and the mean over
+tasks (and, for a dataset recorded with ``--path-replay-check``, how many demonstrations kept the
+path rule's keyframes); ``--json FILE`` writes them too.
 ``--path-tolerance T`` first drops the stored keyframes that lie within T metres of the
 straight path between their neighbours (``rvaf_core.keyframe_simplification``), the ceiling a
 recorder with that setting would give.
@@ -24,7 +26,7 @@ from tqdm import tqdm
 from rvaf_core.atomic_files import write_json_atomic
 from rvaf_core.dataset import Dataset
 from rvaf_core.keyframe_simplification import simplify_keyframe_path
-from rvaf_sim.metaworld.execution import run_keyframe_episode
+from rvaf_sim.metaworld.execution import replay_keyframes
 
 
 def main() -> None:
@@ -36,6 +38,7 @@ def main() -> None:
     dataset = Dataset(args.dataset)
     solved: dict[str, list[bool]] = defaultdict(list)
     counts: dict[str, list[int]] = defaultdict(list)
+    kept_rule: dict[str, list[bool]] = defaultdict(list)  # recorded with --path-replay-check
     for task, index in tqdm(dataset.episodes(), desc="replay", unit="episode"):
         episode = dataset.load_episode(task, index)
         stored = list(episode.keyframe_actions)
@@ -49,24 +52,24 @@ def main() -> None:
             )
             stored = [stored[int(i)] for i in kept]
         counts[task].append(len(stored))
-        actions = iter(stored)
-        result = run_keyframe_episode(
-            lambda observation, instruction, actions=actions: next(actions),
-            task,
-            episode.seed,
-            max_keyframes=len(stored),
-            image_size=dataset.image_size[0],
-        )
+        result = replay_keyframes(stored, task, episode.seed, image_size=dataset.image_size[0])
         solved[task].append(result.success)
+        if episode.extra.get("path_rule_kept") is not None:
+            kept_rule[task].append(bool(episode.extra["path_rule_kept"]))
     rates = {task: sum(runs) / len(runs) for task, runs in solved.items()}
     keyframes = {task: sum(c) / len(c) for task, c in counts.items()}
-    print("| task | demonstrations | keyframes (mean) | replayed keyframes solve % |")
-    print("|---|---:|---:|---:|")
+    print("| task | demos | keyframes (mean) | path rule kept | replayed keyframes solve % |")
+    print("|---|---:|---:|---:|---:|")
     for task, runs in solved.items():
-        print(f"| {task} | {len(runs)} | {keyframes[task]:.1f} | {100 * rates[task]:.0f} |")
+        kept = kept_rule.get(task)
+        kept_text = f"{sum(kept)} of {len(kept)}" if kept else ""
+        print(
+            f"| {task} | {len(runs)} | {keyframes[task]:.1f} | {kept_text} "
+            f"| {100 * rates[task]:.0f} |"
+        )
     mean = sum(rates.values()) / len(rates)
     mean_keyframes = sum(keyframes.values()) / len(keyframes)
-    print(f"| **mean over {len(rates)} tasks** | | {mean_keyframes:.1f} | **{100 * mean:.1f}** |")
+    print(f"| **mean over {len(rates)} tasks** | | {mean_keyframes:.1f} | | **{100 * mean:.1f}** |")
     if args.json is not None:
         write_json_atomic(
             args.json,
