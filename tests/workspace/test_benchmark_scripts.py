@@ -99,3 +99,13 @@ def test_the_training_fit_reports_every_sample_of_the_chosen_tasks(
     assert len(errors["stage1"]) == samples  # the tiny preset is coarse-to-fine
     assert len(errors["stage1_outside"]) == samples
     assert set(errors["stage1_outside"]) <= {0.0, 1.0}
+
+
+@pytest.mark.slow
+def test_the_instruction_order_probe_prints_a_row_per_seed() -> None:
+    out = _run("instruction_order_probe.py", "--train", 20, "--seeds", 2)
+    rows = [line for line in out.splitlines() if line.startswith("| ") and "seed" not in line]
+    assert [row.split("|")[1].strip() for row in rows] == ["0", "1"]
+    for row in rows:
+        first, all_three = (float(cell) for cell in row.split("|")[3:5])
+        assert 0.0 <= all_three <= first <= 100.0
