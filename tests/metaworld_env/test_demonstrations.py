@@ -346,13 +346,8 @@ def test_a_path_tolerance_drops_the_stops_of_a_slow_press_and_the_rest_still_sol
     assert set(simplified.keyframe_steps) <= set(default.keyframe_steps)
     assert simplified.keyframe_steps[-1] == default.keyframe_steps[-1]
     assert len(simplified.frames) == len(simplified.keyframe_actions) + 1
-    actions = iter(simplified.keyframe_actions)
-    result = run_keyframe_episode(
-        lambda observation, instruction: next(actions),
-        "button-press-wall",
-        TRAIN_SEEDS[0],
-        max_keyframes=len(simplified.keyframe_actions),
-        image_size=SIZE,
+    result = replay_keyframes(
+        simplified.keyframe_actions, "button-press-wall", TRAIN_SEEDS[0], image_size=SIZE
     )
     assert result.success, result
     with pytest.raises(ValueError, match="path_tolerance"):
