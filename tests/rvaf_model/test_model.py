@@ -33,6 +33,7 @@ ABLATIONS = {
     "deeper_wider": {"intra_depth": 2, "inter_depth": 2, "width": 64, "heads": 2},
     "head_sees_stage1": {"head_sees_stage1": True},
     "text_positions": {"text_positions": True},
+    "step_embeddings": {"step_embeddings": 8},
     "head_sees_stage1_two_passes": {"head_sees_stage1": True, "stage2_passes": 2},
 }
 
@@ -92,6 +93,43 @@ def test_word_order_matters_only_with_text_positions(positions: bool, random_bat
     reordered = dataclasses.replace(batch, text=batch.text.flip(1))  # all 5 tokens are real
     a, b = (model._run_stage(model.stages[0], x, None)[0] for x in (batch, reordered))
     assert torch.allclose(a, b, rtol=0, atol=1e-5) != positions  # heatmap logits
+
+
+def test_step_indices_read_back_the_step_the_proprioception_was_made_from() -> None:
+    from types import SimpleNamespace
+
+    from rvaf_model.network.batch import step_indices
+    from rvaf_model.training.data import proprioception
+
+    observation = SimpleNamespace(gripper_opening=0.04)  # all that proprioception reads
+    proprio = torch.as_tensor(np.stack([proprioception(observation, s) for s in range(300)]))
+    assert step_indices(proprio).tolist() == list(range(300))
+
+
+@pytest.mark.parametrize("rows", [0, 4])
+def test_the_step_embedding_tells_apart_steps_that_share_a_row_only_past_the_table(
+    rows: int, random_batch
+) -> None:
+    """With a table of 4 rows, steps 1 and 2 get different rows and steps 5 and 6 share the
+    last; the scalar step still moves both. Compared on the stage's heatmap logits with the
+    scalar step's weights zeroed, so that only the table can make the difference."""
+    config = dataclasses.replace(tiny(), step_embeddings=rows)
+    torch.manual_seed(0)
+    model = RVAFModel(config, TEXT_DIM).eval()
+    stage = model.stages[0]
+    with torch.no_grad():
+        stage.proprio.weight[:, 1] = 0.0  # the scalar step's column
+        if rows:
+            stage.step_embedding.weight.normal_(std=0.5)
+    batch = random_batch(config, b=1)
+
+    def logits(step: int) -> torch.Tensor:
+        proprio = batch.proprio.clone()
+        proprio[:, 1] = step / 10.0
+        return model._run_stage(stage, dataclasses.replace(batch, proprio=proprio), None)[0]
+
+    assert torch.allclose(logits(1), logits(2), rtol=0, atol=1e-6) == (rows == 0)
+    assert torch.allclose(logits(5), logits(6), rtol=0, atol=1e-6)
 
 
 def test_overrides_change_one_field_and_name_a_wrong_one() -> None:

@@ -85,6 +85,12 @@ class RVAFConfig:
     # that attention can tell the first named colour from the second by where it stands, not
     # only through the text encoder's context. False: the encoder's token features only.
     text_positions: bool = False
+    # A learned embedding of the keyframe step (a table of this many rows; later steps share
+    # the last), added to every view token and every instruction token beside the
+    # proprioception's scalar step: attention can then pick the instruction's k-th named
+    # colour at the k-th press (a per-step choice of token), which a term linear in the step
+    # can barely express. 0: the scalar step only.
+    step_embeddings: int = 0
     # --- network (paper §III) -----------------------------------------------------------
     patch_size: int = 14  # RVT-2: 14 → 16×16 tokens per 224-px view
     width: int = 512  # token width d (RVT-2: 512)
@@ -174,6 +180,8 @@ class RVAFConfig:
         ):
             if getattr(self, name) < 1:
                 fail(name, "≥ 1")
+        if not 0 <= self.step_embeddings <= 256:
+            fail("step_embeddings", "0 (off) to 256 rows")
         if not 1.0 <= self.first_keyframe_weight <= 100.0:
             fail("first_keyframe_weight", "a number from 1 to 100")
         for name in ("learning_rate", "heatmap_sigma"):

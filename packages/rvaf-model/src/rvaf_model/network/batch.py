@@ -9,6 +9,13 @@ from dataclasses import dataclass, fields, replace
 
 import torch
 
+STEP_SCALE = 10.0  # keyframe steps: the proprioception holds step / STEP_SCALE
+
+
+def step_indices(proprio: torch.Tensor) -> torch.Tensor:
+    """(b,) int64 keyframe step of each sample, read back from its proprioception (b, 2)."""
+    return torch.round(proprio[:, 1].float() * STEP_SCALE).long()
+
 
 @dataclass(frozen=True)
 class Batch:

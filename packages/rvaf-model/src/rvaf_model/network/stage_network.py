@@ -20,6 +20,7 @@ from torch import nn
 
 from rvaf_model.config import RVAFConfig
 from rvaf_model.encoders.sam2_encoder import Sam2Features
+from rvaf_model.network.batch import step_indices
 from rvaf_model.network.blocks import BlockStack
 from rvaf_model.network.multires_upsampling import MultiResolutionUpsampleHead
 from rvaf_model.network.reference_paths import use_reference
@@ -76,6 +77,9 @@ class StageNetwork(nn.Module):
         self.position = nn.Parameter(torch.randn(1, views, side * side, d) * 0.02)
         self.proprio = nn.Linear(PROPRIO_DIM, d)
         self.text_proj = nn.Linear(text_dim, d)
+        if config.step_embeddings:
+            self.step_embedding = nn.Embedding(config.step_embeddings, d)
+            nn.init.normal_(self.step_embedding.weight, std=0.02)
         if config.text_positions:
             self.text_position = nn.Parameter(torch.randn(1, config.text_tokens, d) * 0.02)
         # The paper's Linear map after concatenating text and view tokens (modality gap).
@@ -134,6 +138,11 @@ class StageNetwork(nn.Module):
             if t > self.config.text_tokens:
                 raise ValueError(f"{t} text tokens; this model has {self.config.text_tokens}")
             words = words + self.text_position[:, :t]
+        if self.config.step_embeddings:
+            rows = step_indices(proprio).clamp(0, self.config.step_embeddings - 1)
+            step = self.step_embedding(rows)  # (b, d)
+            tokens = tokens + step[:, None, None, :]
+            words = words + step[:, None, :]
         ignore_words = ~text_mask  # key padding: True = ignore
         no_pad = torch.zeros(b, v * side * side, dtype=torch.bool, device=images.device)
 

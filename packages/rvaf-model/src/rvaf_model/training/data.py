@@ -37,11 +37,10 @@ from rvaf_model.geometry.point_cloud import (
     pad_point_clouds,
     unit_colours,
 )
-from rvaf_model.network.batch import Batch
+from rvaf_model.network.batch import STEP_SCALE, Batch
 
 logger = logging.getLogger(__name__)
 GRIPPER_MAX_OPENING = 0.085  # metres: normalises the opening in the proprioception
-STEP_SCALE = 10.0  # keyframe steps: normalises the step index in the proprioception
 
 
 @dataclass(frozen=True)
