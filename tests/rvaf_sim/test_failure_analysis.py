@@ -1,5 +1,6 @@
 """Failure classes decided by the simulator: each is produced by a policy built to make exactly
-that mistake on a real episode, and the expert's own plan is classed as no failure."""
+that mistake on a real episode, and a recorded demonstration's own keyframes are classed as no
+failure."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, pose_to_tran
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport, run_policy_episode
 from rvaf_sim.failure_analysis import FAILURE_CLASSES, HALF_TURN_ABOUT_TOOL_Z, rotation_distance
+from rvaf_sim.recording import demonstration_keyframes, record_demonstration
 from rvaf_sim.simulation import Simulation
 
 SEED = 1_500_000  # the first test-split episode (reach_target and pick_and_lift have distractors)
@@ -20,12 +22,12 @@ Edit = Callable[[int, KeyframeAction, Simulation], KeyframeAction]
 
 
 class EditedExpertPolicy:
-    """NOT a learned policy: the task's scripted plan with one deliberate mistake per step
-    (``edit``), to check that the analysis names that mistake."""
+    """NOT a learned policy: a recorded demonstration's keyframes with one deliberate mistake
+    per step (``edit``), to check that the analysis names that mistake."""
 
     def __init__(self, task: str, seed: int, edit: Edit | None = None) -> None:
-        self._sim = Simulation(task, seed)  # a twin of the evaluated scene, to read the plan
-        self._plan = list(self._sim.task.expert(self._sim))
+        self._sim = Simulation(task, seed)  # a twin of the evaluated scene, to read poses
+        self._plan = demonstration_keyframes(task, seed)
         self._edit = edit
 
     def reset(self) -> None:
@@ -51,17 +53,56 @@ def _rotated(action: KeyframeAction, axis: int, degrees: float) -> KeyframeActio
     return dataclasses.replace(action, quaternion=matrix_to_quat(T[:3, :3] @ R))
 
 
-def test_the_experts_plan_is_no_failure_and_every_step_is_recorded() -> None:
+def test_the_demonstrations_keyframes_are_no_failure_and_every_step_is_recorded() -> None:
     result = _run("pick_and_lift")
     assert result.success, result.reason
     assert result.failure == ""
-    assert len(result.keyframes) == result.steps == 3
+    # pre-grasp, the grasp pose reached open, the same pose closed, the lift: one step more
+    # than the expert's script, whose grasp step also closes the gripper
+    assert len(result.keyframes) == result.steps == 4
     for step in result.keyframes:
         assert step.position_error == pytest.approx(0.0, abs=1e-9)
         assert step.rotation_error == pytest.approx(0.0, abs=1e-6)
         assert step.gripper_matches
         assert step.collision_flag_matches
     assert result.keyframes[0].expert_object == "block"
+
+
+def test_each_step_is_compared_with_the_keyframe_a_demonstration_records() -> None:
+    """The analysis's reference is what `rvaf collect` stores (the same keyframes, found
+    without rendering), not the expert's script: push_buttons' first hover is two keyframes
+    (arrived open, then closed), so the script is a step shorter and would pair every later
+    push with the hover before it."""
+    recorded = record_demonstration("push_buttons", SEED).keyframe_actions
+    found = demonstration_keyframes("push_buttons", SEED)
+    assert len(found) == len(recorded)
+    for a, b in zip(found, recorded, strict=True):
+        np.testing.assert_allclose(a.position, b.position, atol=1e-12)
+        np.testing.assert_allclose(a.quaternion, b.quaternion, atol=1e-12)
+        assert (a.gripper_open, a.ignore_collisions) == (b.gripper_open, b.ignore_collisions)
+    sim = Simulation("push_buttons", SEED)
+    assert len(list(sim.task.expert(sim))) == len(found) - 1
+
+    result = _run("push_buttons", max_steps=len(found))
+    assert result.success, result.reason
+    assert len(result.keyframes) >= len(found) - 1  # done once the last push counts
+    assert all(s.gripper_matches and s.collision_flag_matches for s in result.keyframes)
+    assert max(s.position_error or 0.0 for s in result.keyframes) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "task", ["push_buttons", "slide_block_to_target", "insert_onto_square_peg"]
+)
+def test_a_twin_with_the_episodes_variation_is_the_same_scene(task: str) -> None:
+    """The analysis lays the expert out on a twin built with the episode's variation; before
+    the variation was always drawn, 20 of 25 push_buttons and 25 of 25 slide episodes got
+    another layout."""
+    for seed in range(1_000_000, 1_000_006):
+        episode = Simulation(task, seed)
+        with episode, Simulation(task, seed, variation=episode.task.variation) as twin:
+            for body in episode.object_bodies():
+                np.testing.assert_array_equal(twin.body_pose(body), episode.body_pose(body))
+            assert twin.instruction() == episode.instruction()
 
 
 def test_aiming_at_a_distractor_is_the_wrong_object() -> None:

@@ -1,10 +1,11 @@
 """Why an evaluation episode failed, decided by the simulator, step by step.
 
 Each keyframe step of an episode is recorded (``KeyframeStep``): the policy's action, the
-scripted expert's action for the same step (its plan laid out on a twin of the episode's
-scene, for diagnosis only: the policy never sees it), the object nearest to each of the two
-positions, and what executing the policy's action did. A failed episode gets the class of the
-first step where the policy's action departs from the expert's, checked in this order:
+keyframe that a demonstration of the same episode records for that step (the expert run on
+a twin of the episode's scene, for diagnosis only: the policy never sees it; "the expert's"
+below), the object nearest to each of the two positions, and what executing the policy's
+action did. A failed episode gets the class of the first step where the policy's action
+departs from the expert's, checked in this order:
 
 ========================  ==============================================================
 ``wrong_object``          the predicted position is nearest to another object than the
@@ -38,6 +39,7 @@ import numpy as np
 from rvaf_core.geometry import pose_to_transform
 from rvaf_core.types import KeyframeAction
 from rvaf_robot.kinematics import pose_error
+from rvaf_sim.recording import demonstration_keyframes
 from rvaf_sim.simulation import ExecutionResult, Simulation
 
 FAILURE_CLASSES = (
@@ -97,12 +99,15 @@ class EpisodeRecorder:
 
     @classmethod
     def for_episode(cls, sim: Simulation) -> EpisodeRecorder:
-        """The recorder of ``sim``'s episode: the expert's plan comes from a twin of its scene
-        (same task, seed and variation), so ``sim`` itself is left untouched."""
-        with Simulation(
+        """The recorder of ``sim``'s episode, compared step by step with the keyframes that a
+        demonstration of the same episode records (``demonstration_keyframes``: the expert run
+        on a twin of the scene, same task, seed and variation, so ``sim`` itself is left
+        untouched). Those, not the expert's script, are what the policy was trained to
+        reproduce: a stop where only the gripper changes is a keyframe of its own, so the
+        script can be shorter than the demonstration by a step."""
+        plan = demonstration_keyframes(
             type(sim.task), sim.seed, variation=sim.task.variation, config=sim.config
-        ) as twin:
-            plan = list(twin.task.expert(twin))
+        )
         return cls(sim, plan)
 
     def before_execution(self, action: KeyframeAction) -> None:

@@ -23,6 +23,7 @@ from rvaf_core.keyframes import KeyframeConfig, extract_keyframes
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.expert import ExpertRun, run_expert
 from rvaf_sim.simulation import SimConfig, Simulation
+from rvaf_sim.tasks.base import Task
 from rvaf_sim.tick_state import TickState
 
 
@@ -75,6 +76,60 @@ def _tool_poses(sim: Simulation, states: list[TickState]) -> tuple[np.ndarray, n
     return np.array(positions), np.array(quaternions)
 
 
+@dataclass(frozen=True)
+class _ExpertKeyframes:
+    """The expert's run on a simulation, its recorded stream and the keyframes found in it."""
+
+    run: ExpertRun
+    states: list[TickState]  # the 20 Hz stream
+    frames: list[int]  # each keyframe's (settled) index in ``states``
+    actions: list[KeyframeAction]  # the target at each keyframe
+
+
+def _expert_keyframes(sim: Simulation, settings: KeyframeConfig) -> _ExpertKeyframes:
+    """Run the expert on ``sim``, record the stream and find its keyframes (nothing rendered)."""
+    every = round(sim.config.control_rate_hz / sim.config.record_rate_hz)
+    recorder = StreamRecorder(every)
+    recorder.states.append(_initial_state(sim))
+    sim.add_tick_listener(recorder)
+    run = run_expert(sim)
+    states = recorder.states
+    velocities = np.array([s.joint_velocities for s in states])  # (F, 6) rad/s
+    gripper = np.array([s.gripper_open for s in states])  # (F,)
+    positions, quaternions = _tool_poses(sim, states)
+    found = extract_keyframes(velocities, gripper, settings)
+    runs = repeated_keyframe_runs(found, positions, quaternions, gripper)
+    runs = settled_runs(runs, velocities, settings.velocity_threshold)
+    # A run's target is its last (settled) keyframe. As PerAct, the collision flag is that of
+    # the motion arriving there: read one frame before the run's first keyframe, since the
+    # next motion may have started by its last.
+    actions = [
+        KeyframeAction(
+            positions[last],
+            quaternions[last],
+            gripper_open=bool(gripper[last]),
+            ignore_collisions=states[max(first - 1, 0)].ignore_collisions,
+        )
+        for first, last in runs
+    ]
+    return _ExpertKeyframes(run, states, [last for _, last in runs], actions)
+
+
+def demonstration_keyframes(
+    task: str | type[Task],
+    seed: int,
+    *,
+    variation: int | None = None,
+    config: SimConfig | None = None,
+    keyframe_config: KeyframeConfig | None = None,
+) -> list[KeyframeAction]:
+    """The keyframe targets that a demonstration of this episode records: what ``rvaf collect``
+    stores and a policy is trained to reproduce (one per keyframe of the stream, so a stop
+    where only the gripper changes is a step of its own), found without rendering a frame."""
+    with Simulation(task, seed, variation=variation, config=config) as sim:
+        return _expert_keyframes(sim, keyframe_config or KeyframeConfig()).actions
+
+
 def record_demonstration(
     task: str,
     seed: int,
@@ -84,45 +139,20 @@ def record_demonstration(
     video_camera: str | None = None,
 ) -> Demonstration:
     """Run the expert of ``task`` on ``seed`` and record it (see the module docstring)."""
-    config = config or SimConfig()
-    every = round(config.control_rate_hz / config.record_rate_hz)
     with Simulation(task, seed, config=config) as sim:
-        recorder = StreamRecorder(every)
-        recorder.states.append(_initial_state(sim))
-        sim.add_tick_listener(recorder)
-        run = run_expert(sim)
-        states = recorder.states
-        velocities = np.array([s.joint_velocities for s in states])  # (F, 6) rad/s
-        gripper = np.array([s.gripper_open for s in states])  # (F,)
-        positions, quaternions = _tool_poses(sim, states)
-        settings = keyframe_config or KeyframeConfig()
-        found = extract_keyframes(velocities, gripper, settings)
-        runs = repeated_keyframe_runs(found, positions, quaternions, gripper)
-        runs = settled_runs(runs, velocities, settings.velocity_threshold)
-        keyframes = [last for _, last in runs]
-        stored = [0, *keyframes]
+        found = _expert_keyframes(sim, keyframe_config or KeyframeConfig())
+        states = found.states
+        stored = [0, *found.frames]
         frames = [sim.observe_state(states[f].qpos, states[f].qvel) for f in stored]
-        # A run's target is its last (settled) keyframe. As PerAct, the collision flag is that
-        # of the motion arriving there: read one frame before the run's first keyframe, since
-        # the next motion may have started by its last.
-        actions = [
-            KeyframeAction(
-                positions[last],
-                quaternions[last],
-                gripper_open=bool(gripper[last]),
-                ignore_collisions=states[max(first - 1, 0)].ignore_collisions,
-            )
-            for first, last in runs
-        ]
         video = None
         if video_camera is not None:
             video = [sim.observe_state(s.qpos, s.qvel).cameras[video_camera].rgb for s in states]
     return Demonstration(
-        run=run,
+        run=found.run,
         frames=frames,
         keyframe_indices=list(range(1, len(stored))),
-        keyframe_actions=actions,
+        keyframe_actions=found.actions,
         recorded_frame_count=len(states),
-        keyframe_frames=keyframes,
+        keyframe_frames=found.frames,
         video_frames=video,
     )

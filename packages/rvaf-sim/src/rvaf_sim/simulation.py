@@ -110,8 +110,13 @@ class Simulation:
         self.config = config or SimConfig()
         task_class = get_task(task) if isinstance(task, str) else task
         rng = np.random.default_rng(seed)
+        # The variation is drawn even when ``variation`` overrides it, so that everything drawn
+        # after it (the layout, the colours) is the seed's own either way: a twin built with the
+        # episode's variation is the same scene. (Skipping the draw shifted the later ones:
+        # push_buttons, the slide and the peg came out laid out differently.)
+        drawn = int(rng.integers(task_class.variation_count))
         if variation is None:
-            variation = int(rng.integers(task_class.variation_count))
+            variation = drawn
         self.seed = seed
         self.task = task_class(variation, rng)
         spec = build_scene_spec()
