@@ -13,7 +13,12 @@ import pytest
 from rvaf_core.geometry import euler_xyz_to_matrix, matrix_to_quat, pose_to_transform
 from rvaf_core.types import KeyframeAction, Observation
 from rvaf_sim.evaluation import EpisodeResult, EvalConfig, EvalReport, run_policy_episode
-from rvaf_sim.failure_analysis import FAILURE_CLASSES, HALF_TURN_ABOUT_TOOL_Z, rotation_distance
+from rvaf_sim.failure_analysis import (
+    FAILURE_CLASSES,
+    HALF_TURN_ABOUT_TOOL_Z,
+    rotation_distance,
+    tilt_distance,
+)
 from rvaf_sim.recording import demonstration_keyframes, record_demonstration
 from rvaf_sim.simulation import Simulation
 
@@ -169,6 +174,32 @@ def test_a_half_turn_about_the_tool_axis_is_the_same_grasp() -> None:
     assert rotation_distance(q, matrix_to_quat(HALF_TURN_ABOUT_TOOL_Z)) == pytest.approx(0.0)
     quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     assert rotation_distance(q, matrix_to_quat(quarter)) == pytest.approx(np.pi / 2)
+
+
+def test_a_turn_about_the_tool_axis_is_no_rotation_failure_where_the_target_is_round() -> None:
+    """push_buttons' caps are round: a quarter turn of the pressing tool changes nothing, so
+    the step is not a rotation failure; a 30° tilt still is. (The same quarter turn on
+    pick_and_lift's block is one: `test_the_right_place_with_another_grasp...` tilts instead.)"""
+
+    def turned(index: int, action: KeyframeAction, sim: Simulation) -> KeyframeAction:
+        return _rotated(action, axis=2, degrees=90.0)
+
+    result = _run("push_buttons", turned)
+    assert result.success, result.reason
+    assert max(s.rotation_error or 0.0 for s in result.keyframes) == pytest.approx(0.0, abs=1e-6)
+    q = matrix_to_quat(np.eye(3))
+    tilted = _rotated(
+        KeyframeAction(np.zeros(3), q, gripper_open=False, ignore_collisions=True),
+        axis=0,
+        degrees=30.0,
+    )
+    assert tilt_distance(q, np.asarray(tilted.quaternion)) == pytest.approx(np.radians(30.0))
+    quarter = _rotated(
+        KeyframeAction(np.zeros(3), q, gripper_open=False, ignore_collisions=True),
+        axis=2,
+        degrees=90.0,
+    )
+    assert rotation_distance(q, np.asarray(quarter.quaternion)) == pytest.approx(np.pi / 2)
 
 
 def test_the_report_counts_failures_by_class_and_task() -> None:

@@ -14,7 +14,9 @@ departs from the expert's, checked in this order:
                           the task's ``keyframe_tolerance``
 ``rotation``              the position within tolerance, the orientation more than
                           ``ROTATION_TOLERANCE`` from the expert's (a half turn about the
-                          tool's axis counts as equal: the two fingers are symmetric)
+                          tool's axis counts as equal: the two fingers are symmetric; where
+                          the task's ``keyframe_yaw_matters`` is False, only the tilt of
+                          the tool's axis is compared)
 ``gripper``               the gripper's open/closed state differs from the expert's
 ``collision_flag``        the ignore-collisions flag differs from the expert's
 ``unreachable``           no joint configuration reaches the predicted pose
@@ -77,6 +79,13 @@ class KeyframeStep:
     collision_flag_matches: bool | None
 
 
+def tilt_distance(q_predicted: np.ndarray, q_expert: np.ndarray) -> float:
+    """The angle between the two orientations' tool z axes: any turn about that axis is free."""
+    z_predicted = pose_to_transform(np.zeros(3), q_predicted)[:3, 2]
+    z_expert = pose_to_transform(np.zeros(3), q_expert)[:3, 2]
+    return float(np.arccos(np.clip(np.dot(z_predicted, z_expert), -1.0, 1.0)))
+
+
 def rotation_distance(q_predicted: np.ndarray, q_expert: np.ndarray) -> float:
     """The angle between two tool orientations, a half turn about the tool's z axis being
     the same grasp."""
@@ -94,6 +103,7 @@ class EpisodeRecorder:
         self._sim = sim
         self._plan = expert_plan
         self._tolerance = sim.task.keyframe_tolerance
+        self._rotation = rotation_distance if sim.task.keyframe_yaw_matters else tilt_distance
         self._pending: tuple[KeyframeAction, str, str] | None = None
         self.steps: list[KeyframeStep] = []
 
@@ -148,7 +158,7 @@ class EpisodeRecorder:
                 else float(np.linalg.norm(position - expert.position)),
                 rotation_error=None
                 if expert is None
-                else rotation_distance(quaternion, expert.quaternion),
+                else self._rotation(quaternion, expert.quaternion),
                 gripper_matches=None
                 if expert is None
                 else bool(action.gripper_open) == bool(expert.gripper_open),

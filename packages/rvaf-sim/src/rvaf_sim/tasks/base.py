@@ -51,6 +51,10 @@ class Task(ABC):
     # same step in failure analysis (rvaf_sim.failure_analysis); tasks with small handles or
     # tight fits set less.
     keyframe_tolerance: ClassVar[float] = 0.03
+    # Whether the tool's turn about its own (vertical, pointing-down) axis matters to the task.
+    # False where the target is round (a button's cap, a sphere): failure analysis then compares
+    # only the tool's tilt, so a yaw the task cannot tell apart is not called a rotation failure.
+    keyframe_yaw_matters: ClassVar[bool] = True
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         if not 0 <= variation < self.variation_count:

@@ -60,6 +60,7 @@ class PushButtons(Task):
         "no other button pressed before them"
     )
     keyframe_tolerance = 0.02  # a button is a few centimetres across
+    keyframe_yaw_matters = False  # a round cap, pressed by the closed fingers' flat tip
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         super().__init__(variation, rng)

@@ -25,6 +25,7 @@ class ReachTarget(Task):
     variation_count = len(COLOUR_NAMES)
     description = "Reach the sphere of the named colour; two distractors of other colours."
     success_rule = f"tool centre within {SUCCESS_RADIUS * 100:.0f} cm of the target sphere"
+    keyframe_yaw_matters = False  # a sphere: only where the tool centre ends matters
 
     def __init__(self, variation: int, rng: np.random.Generator) -> None:
         super().__init__(variation, rng)
