@@ -113,6 +113,8 @@ def test_the_step_embedding_tells_apart_steps_that_share_a_row_only_past_the_tab
     """With a table of 4 rows, steps 1 and 2 get different rows and steps 5 and 6 share the
     last; the scalar step still moves both. Compared on the stage's heatmap logits with the
     scalar step's weights zeroed, so that only the table can make the difference."""
+    from rvaf_model.network.batch import STEP_SCALE
+
     config = dataclasses.replace(tiny(), step_embeddings=rows)
     torch.manual_seed(0)
     model = RVAFModel(config, TEXT_DIM).eval()
@@ -125,7 +127,7 @@ def test_the_step_embedding_tells_apart_steps_that_share_a_row_only_past_the_tab
 
     def logits(step: int) -> torch.Tensor:
         proprio = batch.proprio.clone()
-        proprio[:, 1] = step / 10.0
+        proprio[:, 1] = step / STEP_SCALE
         return model._run_stage(stage, dataclasses.replace(batch, proprio=proprio), None)[0]
 
     assert torch.allclose(logits(1), logits(2), rtol=0, atol=1e-6) == (rows == 0)

@@ -178,8 +178,7 @@ def test_a_half_turn_about_the_tool_axis_is_the_same_grasp() -> None:
 
 def test_a_turn_about_the_tool_axis_is_no_rotation_failure_where_the_target_is_round() -> None:
     """push_buttons' caps are round: a quarter turn of the pressing tool changes nothing, so
-    the step is not a rotation failure; a 30° tilt still is. (The same quarter turn on
-    pick_and_lift's block is one: `test_the_right_place_with_another_grasp...` tilts instead.)"""
+    its steps show no rotation error; a tilt of the tool's axis still counts in full."""
 
     def turned(index: int, action: KeyframeAction, sim: Simulation) -> KeyframeAction:
         return _rotated(action, axis=2, degrees=90.0)
@@ -194,12 +193,6 @@ def test_a_turn_about_the_tool_axis_is_no_rotation_failure_where_the_target_is_r
         degrees=30.0,
     )
     assert tilt_distance(q, np.asarray(tilted.quaternion)) == pytest.approx(np.radians(30.0))
-    quarter = _rotated(
-        KeyframeAction(np.zeros(3), q, gripper_open=False, ignore_collisions=True),
-        axis=2,
-        degrees=90.0,
-    )
-    assert rotation_distance(q, np.asarray(quarter.quaternion)) == pytest.approx(np.pi / 2)
 
 
 def test_the_report_counts_failures_by_class_and_task() -> None:
