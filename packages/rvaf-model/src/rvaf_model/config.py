@@ -359,10 +359,15 @@ SUITE_WORKSPACE = (0.18, -0.32, -0.05, 0.82, 0.32, 0.59)
 def suite() -> RVAFConfig:
     """The whole 8-task suite (``--tasks all``): the quickstart network with room for the
     suite's longest instruction (push_buttons' three-colour orders: up to 19 tokens), 9000
-    steps and the workspace crop ``SUITE_WORKSPACE`` (both chosen on the validation split,
-    docs/results.md)."""
+    steps, the workspace crop ``SUITE_WORKSPACE`` and a learned embedding of the keyframe step
+    (32 rows: the suite's longest demonstration, stack_blocks, has 24 keyframes), all chosen on
+    the validation split (docs/results.md)."""
     return dataclasses.replace(
-        quickstart(), text_tokens=24, steps=9000, scene_bounds=SUITE_WORKSPACE
+        quickstart(),
+        text_tokens=24,
+        steps=9000,
+        scene_bounds=SUITE_WORKSPACE,
+        step_embeddings=32,
     )
 
 
