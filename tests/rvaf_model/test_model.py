@@ -14,6 +14,7 @@ from rvaf_model.checkpoint.directory import load_config, load_weights, save_chec
 from rvaf_model.checkpoint.files import CheckpointError
 from rvaf_model.config import paper, preset, quickstart, tiny, with_overrides
 from rvaf_model.geometry.renderer import VirtualViewRenderer
+from rvaf_model.network.batch import STEP_SCALE
 from rvaf_model.network.heatmap_point import cube_grid, heatmap_scores
 from rvaf_model.network.model import RVAFModel
 from rvaf_model.network.targets import bins_to_quaternion, gaussian_heatmaps, quaternion_to_bins
@@ -113,8 +114,6 @@ def test_the_step_embedding_tells_apart_steps_that_share_a_row_only_past_the_tab
     """With a table of 4 rows, steps 1 and 2 get different rows and steps 5 and 6 share the
     last; the scalar step still moves both. Compared on the stage's heatmap logits with the
     scalar step's weights zeroed, so that only the table can make the difference."""
-    from rvaf_model.network.batch import STEP_SCALE
-
     config = dataclasses.replace(tiny(), step_embeddings=rows)
     torch.manual_seed(0)
     model = RVAFModel(config, TEXT_DIM).eval()
