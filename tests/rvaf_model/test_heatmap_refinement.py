@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from rvaf_model.checkpoint.directory import save_checkpoint
-from rvaf_model.config import RVAFConfig, quickstart, tiny
+from rvaf_model.config import RVAFConfig, quickstart, suite, tiny
 from rvaf_model.geometry.renderer import VirtualViewRenderer
 from rvaf_model.network.heatmap_point import (
     cube_grid,
@@ -78,9 +78,10 @@ def test_the_refined_point_never_scores_below_the_grid_point() -> None:
     assert torch.all(after >= before - 1e-7)
 
 
-def test_refinement_is_off_by_default_and_validated() -> None:
+def test_refinement_is_off_by_default_on_in_the_suite_preset_and_validated() -> None:
     assert RVAFConfig().grid_refinement == 1
-    assert quickstart().grid_refinement == 1
+    assert quickstart().grid_refinement == 1  # Meta-World's validation: no gain (results.md)
+    assert suite().grid_refinement == 4  # the suite's validation: 63.8 -> 69.3 % (results.md)
     with pytest.raises(ValueError, match="grid_refinement"):
         dataclasses.replace(tiny(), grid_refinement=0)
 

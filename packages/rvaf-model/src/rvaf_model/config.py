@@ -359,15 +359,18 @@ SUITE_WORKSPACE = (0.18, -0.32, -0.05, 0.82, 0.32, 0.59)
 def suite() -> RVAFConfig:
     """The whole 8-task suite (``--tasks all``): the quickstart network with room for the
     suite's longest instruction (push_buttons' three-colour orders: up to 19 tokens), 9000
-    steps, the workspace crop ``SUITE_WORKSPACE`` and a learned embedding of the keyframe step
-    (32 rows: the suite's longest demonstration, stack_blocks, has 24 keyframes), all chosen on
-    the validation split (docs/results.md)."""
+    steps, the workspace crop ``SUITE_WORKSPACE``, a learned embedding of the keyframe step
+    (32 rows: the suite's longest demonstration, stack_blocks, has 24 keyframes) and decoding
+    on a lattice 4× finer than the heatmap grid (stage 2's grid is 6.7 mm a cell here, while
+    push_buttons counts a press only in a 3 mm band), all chosen on the validation split
+    (docs/results.md)."""
     return dataclasses.replace(
         quickstart(),
         text_tokens=24,
         steps=9000,
         scene_bounds=SUITE_WORKSPACE,
         step_embeddings=32,
+        grid_refinement=4,
     )
 
 
