@@ -62,6 +62,22 @@ def test_every_ablation_runs_forward_backward_and_predict(name: str, random_batc
     assert prediction.heatmaps[0].shape == (2, v, s, s)
 
 
+def test_rotation_weight_scales_only_the_rotation_term(random_batch) -> None:
+    config = tiny()
+    torch.manual_seed(0)
+    model = RVAFModel(config, TEXT_DIM)
+    batch = random_batch(config)
+    torch.manual_seed(1)  # the same stage-2 noise and bin jitter in both passes
+    _, plain = model(batch)
+    model.config = dataclasses.replace(config, rotation_weight=3.0)  # the same weights
+    torch.manual_seed(1)
+    _, weighted = model(batch)
+    assert weighted["rotation"] == pytest.approx(plain["rotation"])  # logged unweighted
+    assert weighted["loss"] - plain["loss"] == pytest.approx(2.0 * plain["rotation"], rel=1e-5)
+    with pytest.raises(ValueError, match="rotation_weight"):
+        dataclasses.replace(config, rotation_weight=0.0)
+
+
 @pytest.mark.parametrize("sees_stage1", [False, True])
 def test_the_action_heads_read_stage_1_only_when_asked(sees_stage1: bool, random_batch) -> None:
     config = dataclasses.replace(tiny(), head_sees_stage1=sees_stage1)

@@ -119,6 +119,9 @@ class RVAFConfig:
     stage2_passes: int = 1
     # --- loss (eq. 10) ------------------------------------------------------------------
     cmrr_weight: float = 0.01  # α2
+    # × L_rot, the mean of the three Euler axes' cross-entropies (1: as before; RVT-2 weighs
+    # every axis as much as the translation, its sum: 3). Old checkpoints load with 1.
+    rotation_weight: float = 1.0
     # --- training -----------------------------------------------------------------------
     batch_size: int = 8  # per process
     learning_rate: float = 1.25e-5  # per sample of the global batch (RVT-2), scaled at use
@@ -184,6 +187,8 @@ class RVAFConfig:
             fail("step_embeddings", "0 (off) to 256 rows")
         if not 1.0 <= self.first_keyframe_weight <= 100.0:
             fail("first_keyframe_weight", "a number from 1 to 100")
+        if not 0.0 < self.rotation_weight <= 100.0:
+            fail("rotation_weight", "a number above 0, at most 100")
         for name in ("learning_rate", "heatmap_sigma"):
             if getattr(self, name) <= 0:
                 fail(name, "> 0")

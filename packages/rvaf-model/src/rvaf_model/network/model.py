@@ -136,7 +136,8 @@ class RVAFModel(nn.Module):
         losses["rotation"] = rotation_loss(logits.rotation, batch.rotation_bins)
         losses["gripper"] = F.cross_entropy(logits.gripper.float(), batch.gripper_open)
         losses["collision"] = F.cross_entropy(logits.collision.float(), batch.ignore_collisions)
-        task_loss = sum(losses.values())
+        weights = {"rotation": config.rotation_weight}
+        task_loss = sum(weights.get(name, 1.0) * value for name, value in losses.items())
         cmrr = ampattention.cmrr_loss(self)
         loss = task_loss + config.cmrr_weight * cmrr
         metrics = {name: float(value.detach()) for name, value in losses.items()}
